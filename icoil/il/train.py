@@ -1,0 +1,219 @@
+"""Training of the IL network: cross-entropy on expert demonstrations, seeded, with validation.
+
+``train(dataset_dir, out_dir, config)`` writes into ``out_dir``:
+
+- ``best.pt`` (highest validation accuracy, ties to lower validation loss) and ``last.pt``;
+- ``history.json`` (per-epoch train/validation loss and accuracy) and ``curves.png``;
+- ``confusion.npy`` (M x M int64, rows true, columns predicted, best model on the validation
+  split) and ``confusion.png``;
+- ``split.json``: which (level, seed) episodes were held out.
+
+The validation split holds out whole episodes ((level, seed) pairs) so that neighbouring,
+near-identical frames never sit on both sides; with a single episode it falls back to a split
+by sample. The input normalisation (per-channel mean and std) is measured on the training split
+and saved in the checkpoint.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from torch.utils.data import DataLoader
+from tqdm.auto import tqdm
+
+from icoil.il.dataset import BevDataset, DemoArrays, load_dataset
+from icoil.il.errors import DatasetError
+from icoil.il.model import ILNet, ILNetConfig, InputSpec, load_checkpoint, save_checkpoint
+from icoil.il.plots import confusion_matrix, plot_confusion, plot_curves
+
+__all__ = ["TrainConfig", "TrainResult", "train", "split_episodes", "measure_normalisation"]
+
+_LOG = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrainConfig:
+    """Training hyper-parameters. ``device``: "auto" (CUDA if present, else CPU), "cpu" or "cuda"."""
+
+    epochs: int = 300
+    batch_size: int = 64
+    learning_rate: float = 1e-3
+    weight_decay: float = 1e-4
+    val_fraction: float = 0.15
+    seed: int = 0
+    device: str = "auto"
+    progress: bool = True
+    conv_channels: tuple[int, int, int] = (16, 32, 32)
+    conv_kernel: int = 3
+    fc_features: tuple[int, int, int] = (128, 64, 32)
+
+    def __post_init__(self) -> None:
+        if self.epochs < 1 or self.batch_size < 1 or not self.learning_rate > 0:
+            raise ValueError("epochs, batch_size and learning_rate must be positive")
+        if not 0.0 < self.val_fraction < 1.0:
+            raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
+
+    def replace(self, **changes) -> "TrainConfig":
+        """A copy with some fields changed."""
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrainResult:
+    """What :func:`train` produced."""
+
+    best_path: Path
+    last_path: Path
+    best_epoch: int
+    best_val_accuracy: float
+    history: dict[str, list[float]]
+    confusion: np.ndarray
+    device: str
+
+
+def split_episodes(arrays: DemoArrays, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Train and validation sample indices, holding out whole (level, seed) episodes."""
+    n = len(arrays)
+    if n < 2:
+        raise DatasetError(f"need at least 2 samples to train with a validation split, got {n}")
+    rng = np.random.default_rng(seed)
+    episode = arrays.level.astype(np.int64) * (1 << 32) + arrays.seed.astype(np.int64)
+    groups = np.unique(episode)
+    if len(groups) >= 2:
+        n_val = min(max(1, round(val_fraction * len(groups))), len(groups) - 1)
+        val_groups = rng.permutation(groups)[:n_val]
+        is_val = np.isin(episode, val_groups)
+    else:
+        n_val = min(max(1, round(val_fraction * n)), n - 1)
+        is_val = np.zeros(n, dtype=bool)
+        is_val[rng.permutation(n)[:n_val]] = True
+    return np.flatnonzero(~is_val), np.flatnonzero(is_val)
+
+
+def measure_normalisation(bev: np.ndarray) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Per-channel mean and std of uint8 images N x H x W x C, in [0, 1] pixel units (std >= 1e-3)."""
+    x = bev.reshape(-1, bev.shape[-1]).astype(np.float64) / 255.0
+    mean = x.mean(axis=0)
+    std = np.maximum(x.std(axis=0), 1e-3)
+    return tuple(float(v) for v in mean), tuple(float(v) for v in std)
+
+
+def _device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def _evaluate(net: ILNet, loader: DataLoader, device: torch.device) -> tuple[float, float, np.ndarray, np.ndarray]:
+    net.eval()
+    total, loss_sum, truth, pred = 0, 0.0, [], []
+    with torch.no_grad():
+        for x, y in loader:
+            x, y = x.to(device), y.to(device)
+            logits = net(x)
+            loss_sum += float(nn.functional.cross_entropy(logits, y, reduction="sum"))
+            total += int(y.numel())
+            truth.append(y.cpu().numpy())
+            pred.append(logits.argmax(dim=1).cpu().numpy())
+    t, p = np.concatenate(truth), np.concatenate(pred)
+    return loss_sum / max(total, 1), float(np.mean(t == p)) if total else 0.0, t, p
+
+
+def train(dataset_dir: str | os.PathLike, out_dir: str | os.PathLike, config: TrainConfig | None = None) -> TrainResult:
+    """Train on the dataset at ``dataset_dir``, writing checkpoints and figures to ``out_dir``."""
+    config = config or TrainConfig()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    arrays = load_dataset(dataset_dir)
+    table = arrays.action_table
+    train_idx, val_idx = split_episodes(arrays, config.val_fraction, config.seed)
+    mean, std = measure_normalisation(arrays.bev[train_idx])
+    h, w, c = arrays.card["bev_shape"]
+    net_config = ILNetConfig(input=InputSpec(height_px=h, width_px=w, channels=c, mean=mean, std=std),
+                             conv_channels=config.conv_channels, conv_kernel=config.conv_kernel,
+                             fc_features=config.fc_features, num_classes=table.num_classes)
+    torch.manual_seed(config.seed)
+    device = _device(config.device)
+    net = ILNet(net_config).to(device)
+    gen = torch.Generator().manual_seed(config.seed)
+    train_loader = DataLoader(BevDataset(arrays, train_idx), batch_size=config.batch_size, shuffle=True,
+                              generator=gen, collate_fn=_identity)
+    val_loader = DataLoader(BevDataset(arrays, val_idx), batch_size=max(config.batch_size, 256),
+                            collate_fn=_identity)
+    opt = torch.optim.Adam(net.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
+    history: dict[str, list[float]] = {k: [] for k in ("train_loss", "train_accuracy", "val_loss", "val_accuracy")}
+    meta = {"train_config": _plain(dataclasses.asdict(config)), "dataset": str(dataset_dir),
+            "num_train": int(train_idx.size), "num_val": int(val_idx.size), "torch": str(torch.__version__)}
+    best_key, best_epoch, best_acc = (-math.inf, -math.inf), 0, 0.0
+    best_path, last_path = out / "best.pt", out / "last.pt"
+    _LOG.info("training on %s: %d train / %d val samples, %d classes, device %s", dataset_dir,
+              train_idx.size, val_idx.size, table.num_classes, device)
+    t0 = time.monotonic()
+    bar = tqdm(range(1, config.epochs + 1), desc="train", unit="epoch", disable=not config.progress)
+    for epoch in bar:
+        net.train()
+        seen, loss_sum, correct = 0, 0.0, 0
+        for x, y in train_loader:
+            x, y = x.to(device), y.to(device)
+            logits = net(x)
+            loss = nn.functional.cross_entropy(logits, y)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            seen += int(y.numel())
+            loss_sum += float(loss.detach()) * int(y.numel())
+            correct += int((logits.argmax(dim=1) == y).sum())
+        val_loss, val_acc, _, _ = _evaluate(net, val_loader, device)
+        history["train_loss"].append(loss_sum / seen)
+        history["train_accuracy"].append(correct / seen)
+        history["val_loss"].append(val_loss)
+        history["val_accuracy"].append(val_acc)
+        bar.set_postfix(loss=f"{loss_sum / seen:.3f}", val_acc=f"{val_acc:.3f}")
+        if (val_acc, -val_loss) > best_key:
+            best_key, best_epoch, best_acc = (val_acc, -val_loss), epoch, val_acc
+            save_checkpoint(best_path, _on_cpu(net, net_config), table,
+                            {**meta, "epoch": epoch, "val_accuracy": val_acc, "val_loss": val_loss})
+    save_checkpoint(last_path, _on_cpu(net, net_config), table,
+                    {**meta, "epoch": config.epochs, "val_accuracy": history["val_accuracy"][-1],
+                     "val_loss": history["val_loss"][-1]})
+    best_net = load_checkpoint(best_path).net.to(device)
+    _, _, truth, pred = _evaluate(best_net, val_loader, device)
+    confusion = confusion_matrix(truth, pred, table.num_classes)
+    np.save(out / "confusion.npy", confusion)
+    labels = [table.label(i) for i in range(table.num_classes)]
+    plot_confusion(confusion, labels, out / "confusion.png",
+                   title=f"held-out episodes, epoch {best_epoch}, accuracy {best_acc:.3f}")
+    plot_curves(history, out / "curves.png")
+    (out / "history.json").write_text(json.dumps(history) + "\n")
+    split = {"val_episodes": sorted({(int(arrays.level[i]), int(arrays.seed[i])) for i in val_idx})}
+    (out / "split.json").write_text(json.dumps(split) + "\n")
+    _LOG.info("trained %d epochs in %.1f s; best epoch %d, val accuracy %.3f", config.epochs,
+              time.monotonic() - t0, best_epoch, best_acc)
+    return TrainResult(best_path=best_path, last_path=last_path, best_epoch=best_epoch,
+                       best_val_accuracy=best_acc, history=history, confusion=confusion, device=str(device))
+
+
+def _identity(batch):
+    return batch
+
+
+def _on_cpu(net: ILNet, config: ILNetConfig) -> ILNet:
+    if next(net.parameters()).device.type == "cpu":
+        return net
+    cpu = ILNet(config)
+    cpu.load_state_dict({k: v.cpu() for k, v in net.state_dict().items()})
+    return cpu
+
+
+def _plain(d: dict) -> dict:
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}

@@ -1,0 +1,69 @@
+"""The fast inference path: every variant gives the eager outputs; input checks."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from icoil.hsa import entropy
+from icoil.il.actions import DEFAULT_ACTION_TABLE
+from icoil.il.errors import ILError, InvalidInputError
+from icoil.il.infer import DEFAULT_VARIANT, VARIANTS, ILPolicy, softmax64
+from icoil.il.model import load_checkpoint, save_checkpoint
+
+
+@pytest.fixture
+def checkpoint(tmp_path, small_net):
+    return load_checkpoint(save_checkpoint(tmp_path / "m.pt", small_net, DEFAULT_ACTION_TABLE))
+
+
+def test_all_variants_match_eager(checkpoint):
+    rng = np.random.default_rng(0)
+    bevs = rng.integers(0, 256, (12, 32, 32, 3), dtype=np.uint8)
+    eager = ILPolicy(checkpoint, variant="eager")
+    ref = eager.logits(bevs)
+    with torch.no_grad():  # and eager equals the plain network on an NCHW float batch
+        direct = checkpoint.net(torch.from_numpy(bevs).permute(0, 3, 1, 2).float()).numpy()
+    assert np.array_equal(ref, direct)
+    assert DEFAULT_VARIANT in VARIANTS
+    for variant in VARIANTS:
+        pol = ILPolicy(checkpoint, variant=variant)
+        np.testing.assert_allclose(pol.logits(bevs), ref, rtol=0, atol=1e-5, err_msg=variant)
+        for bev, want in zip(bevs, ref):
+            pred = pol.predict(bev)
+            assert pred.action_index == int(np.argmax(want)), variant
+            np.testing.assert_allclose(pred.probabilities, softmax64(want), atol=1e-6)
+            assert pred.command == DEFAULT_ACTION_TABLE.decode(pred.action_index)
+
+
+def test_prediction_probabilities_and_entropy(checkpoint):
+    pred = ILPolicy(checkpoint).predict(np.full((32, 32, 3), 128, np.uint8))
+    p = pred.probabilities
+    assert p.dtype == np.float64 and p.shape == (11,) and math.isclose(p.sum(), 1.0, abs_tol=1e-12)
+    assert 0.0 <= entropy(p) <= math.log(11)
+
+
+def test_softmax64():
+    p = softmax64(np.array([1000.0, 1000.0, -1000.0]))
+    assert np.allclose(p, [0.5, 0.5, 0.0]) and np.all(np.isfinite(p))
+
+
+def test_bad_input_is_a_clear_error(checkpoint):
+    pol = ILPolicy(checkpoint)
+    with pytest.raises(InvalidInputError):
+        pol.predict(np.zeros((64, 64, 3), np.uint8))
+    with pytest.raises(InvalidInputError):
+        pol.predict(np.zeros((32, 32, 3), np.float32))
+    with pytest.raises(InvalidInputError):
+        pol.predict([[0]])
+    assert pol.predict(np.zeros((32, 32, 3), np.uint8)[:, ::-1]).probabilities.shape == (11,)  # non-contiguous ok
+    with pytest.raises(ILError):
+        ILPolicy(checkpoint, variant="onnx")
+
+
+def test_checkpoint_net_is_not_modified(checkpoint):
+    before = {k: v.clone() for k, v in checkpoint.net.state_dict().items()}
+    ILPolicy(checkpoint, variant="torchscript_channels_last")
+    after = checkpoint.net.state_dict()
+    assert all(torch.equal(before[k], after[k]) and after[k].is_contiguous() for k in before)
