@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from icoil.il.model import ILNet, ILNetConfig, InputSpec
-from il_synthetic import write_synthetic
+from .il_synthetic import write_synthetic
 
 
 @pytest.fixture

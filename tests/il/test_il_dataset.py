@@ -7,7 +7,7 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from il_synthetic import SIZE_PX, write_synthetic
+from .il_synthetic import SIZE_PX, write_synthetic
 from icoil.il.actions import DEFAULT_ACTION_TABLE
 from icoil.il.dataset import (
     FIELDS,

@@ -76,7 +76,7 @@ def test_cli(synthetic_dataset, tmp_path, capsys):
 
 
 def test_tiny_dataset_is_refused(tmp_path):
-    from il_synthetic import write_synthetic
+    from .il_synthetic import write_synthetic
 
     path = write_synthetic(tmp_path / "one", episodes=1, per_episode=1)
     with pytest.raises(DatasetError):
