@@ -1,0 +1,158 @@
+"""COController: the pure CO core (plan, follow the segments through cusps, MPC, low-level map).
+
+``step(now_ns, ego, boxes, task) -> (Command, COStatus)``; no sockets, no clocks of its own.
+``ego`` = (x, y, yaw, v, delta or None) of base_link in odom (m, rad, m/s); ``boxes`` a list of
+:class:`~icoil.co.geometry.Box`; ``task`` a :class:`ParkingTask`. Every failure path returns a
+braking command; nothing here raises on bad data in the loop.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+
+import numpy as np
+
+from icoil.co.errors import PlanningError
+from icoil.co.geometry import Box, Footprint, LotBounds, Pose2D
+from icoil.co.lowlevel import BRAKE, HOLD, Command, LowLevelConfig, to_command
+from icoil.co.mpc import MPC, MPCConfig
+from icoil.co.planner import PlannerConfig, ReferencePath, needs_replan, plan_path
+from icoil.co.tracking import TrackingConfig, project, reference, remaining_m
+
+__all__ = ["ParkingTask", "COConfig", "COStatus", "COController"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ParkingTask:
+    """Where to park: the goal pose of base_link and the lot walls."""
+
+    goal: Pose2D
+    lot: LotBounds = LotBounds()
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class COConfig:
+    footprint: Footprint = Footprint()
+    planner: PlannerConfig = PlannerConfig()
+    mpc: MPCConfig = MPCConfig()
+    tracking: TrackingConfig = TrackingConfig()
+    lowlevel: LowLevelConfig = LowLevelConfig()
+    cusp_tol_m: float = 0.05           # switch segment within this of the cusp, when stopped
+    stopped_mps: float = 0.03
+    goal_tol_m: float = 0.03
+    goal_yaw_tol_rad: float = 0.08
+    replan_period_ns: int = 1_000_000_000
+    max_failures_before_replan: int = 10
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class COStatus:
+    phase: str                 # "planning_failed" | "driving" | "parked" | "invalid_input"
+    mpc_status: str = ""
+    mpc_ok: bool = False
+    solve_time_s: float = 0.0
+    solver: str = ""
+    n_obstacles: int = 0
+    segment: int = 0
+    n_segments: int = 0
+    replans: int = 0
+    goal_distance_m: float = math.nan
+    predicted: np.ndarray | None = None
+
+
+def _angle(a: float) -> float:
+    return math.atan2(math.sin(a), math.cos(a))
+
+
+class COController:
+    """Plans once, re-plans when blocked/strayed/stuck, tracks with the MPC, holds at the goal."""
+
+    def __init__(self, cfg: COConfig = COConfig()):
+        self.cfg = cfg
+        self.mpc = MPC(cfg.mpc, cfg.footprint)
+        self.path: ReferencePath | None = None
+        self.segment = 0
+        self._idx = 0
+        self._task: ParkingTask | None = None
+        self._last_plan_ns: int | None = None
+        self._failures = 0
+        self.replans = 0
+        self._delta_cmd = 0.0
+
+    def reset(self) -> None:
+        self.path, self.segment, self._idx, self._task = None, 0, 0, None
+        self._last_plan_ns, self._failures, self.replans = None, 0, 0
+        self.mpc.reset()
+
+    def _plan(self, now_ns: int, pose: Pose2D, boxes, task: ParkingTask) -> bool:
+        self._last_plan_ns = now_ns
+        try:
+            self.path = plan_path(pose, task.goal, boxes, task.lot, self.cfg.footprint, self.cfg.planner)
+        except PlanningError as exc:
+            log.warning("CO planning failed: %s", exc)
+            self.path = None
+            return False
+        self.segment, self._idx, self._failures = 0, 0, 0
+        self.mpc.reset()
+        log.info("CO planned %.2f m, %d segments, %.1f ms", self.path.length_m,
+                 len(self.path.segments), 1e3 * self.path.plan_time_s)
+        return True
+
+    def step(self, now_ns: int, ego, boxes: list[Box], task: ParkingTask) -> tuple[Command, COStatus]:
+        cfg = self.cfg
+        x, y, yaw, v = (float(e) for e in ego[:4])
+        delta = ego[4] if len(ego) > 4 and ego[4] is not None else self._delta_cmd
+        if not all(math.isfinite(q) for q in (x, y, yaw, v, float(delta))):
+            return BRAKE, COStatus(phase="invalid_input", mpc_status="non-finite ego state")
+        pose = Pose2D(x=x, y=y, yaw=yaw)
+        gd = math.hypot(task.goal.x - x, task.goal.y - y)
+        if (gd < cfg.goal_tol_m and abs(_angle(task.goal.yaw - yaw)) < cfg.goal_yaw_tol_rad
+                and abs(v) < cfg.stopped_mps):
+            return HOLD, COStatus(phase="parked", goal_distance_m=gd, replans=self.replans)
+        cooled = self._last_plan_ns is None or now_ns - self._last_plan_ns >= cfg.replan_period_ns
+        if task != self._task:
+            self._task = task
+            self._plan(now_ns, pose, boxes, task)
+        elif self.path is None and cooled:
+            self._plan(now_ns, pose, boxes, task)
+        elif self.path is not None and cooled:
+            why = needs_replan(pose, self.path, boxes, task.lot, self.segment, cfg.footprint, cfg.planner)
+            if why is None and self._failures >= cfg.max_failures_before_replan:
+                why = "stuck"
+            if why is not None and abs(v) < 2 * cfg.stopped_mps:
+                log.info("CO re-plans: %s", why)
+                self.replans += 1
+                self._plan(now_ns, pose, boxes, task)
+        if self.path is None:
+            return BRAKE, COStatus(phase="planning_failed", goal_distance_m=gd, replans=self.replans)
+
+        seg = self.path.segments[self.segment]
+        last = self.segment == len(self.path.segments) - 1
+        if (not last and remaining_m(seg, x, y) < cfg.cusp_tol_m and abs(v) < cfg.stopped_mps):
+            self.segment += 1
+            self._idx = 0
+            self.mpc.reset()
+            seg = self.path.segments[self.segment]
+        self._idx = project(seg, x, y, self._idx, cfg.tracking.window)
+        ref = reference(seg, self._idx, cfg.mpc.horizon, cfg.mpc.dt_s, cfg.tracking)
+        res = self.mpc.solve(np.array([x, y, yaw, v, float(delta)]), ref, boxes, task.lot, seg.direction)
+        status = dict(mpc_status=res.status, mpc_ok=res.ok, solve_time_s=res.solve_time_s,
+                      solver=res.solver, n_obstacles=res.n_obstacles, segment=self.segment,
+                      n_segments=len(self.path.segments), replans=self.replans,
+                      goal_distance_m=gd, predicted=res.states if res.ok else None)
+        if not res.ok:
+            self._failures += 1
+            return (Command(brake=1.0, steer=-self._delta_cmd / cfg.lowlevel.MAX_STEER_RAD,
+                            reverse=v < 0), COStatus(phase="driving", **status))
+        self._failures = 0
+        f = cfg.lowlevel.control_dt_s / cfg.mpc.dt_s
+        v_des = float(res.states[0, 3] + f * (res.states[1, 3] - res.states[0, 3]))
+        d_des = float(res.states[0, 4] + f * (res.states[1, 4] - res.states[0, 4]))
+        if seg.direction * v_des < 0.0:
+            v_des = 0.0
+        self._delta_cmd = d_des
+        return to_command(v_des, d_des, v, cfg.lowlevel), COStatus(phase="driving", **status)

@@ -1,0 +1,332 @@
+"""The CO model-predictive controller (the paper's MPC, DESIGN.md section 5), built once in CasADi.
+
+State s = (x, y, yaw, v, delta) of base_link in odom (m, rad, m/s, rad); input a = (accel m/s^2,
+steer rate rad/s). Kinematic bicycle, RK4 over ``dt_s``::
+
+    x' = v cos(yaw),  y' = v sin(yaw),  yaw' = v tan(delta) / L,  v' = accel,  delta' = rate
+
+    min  sum_{k=1..H} w_p |p_k - p*_k|^2 + w_h |(cos,sin)yaw_k - (cos,sin)yaw*_k|^2 + w_v (v_k - v*_k)^2
+         + sum_{k=0..H-1} w_a accel_k^2 + w_r rate_k^2      (terminal state weighted by w_term)
+    s.t. s_{k+1} = F(s_k, a_k), s_0 = measured state,
+         dist(c_{k,i}, box_j(t_k))^2 >= (r + d_safe)^2   every circle i, obstacle j, step k >= 1,
+         every footprint corner inside the lot by wall_margin_m,   bounds on v, delta, accel, rate.
+
+``dist`` is the exact point-to-rectangle distance (squared, a C1 function; inside the box it is
+continued as minus the squared penetration depth so the solver is pushed out); box_j(t_k) is the
+box moved at its constant velocity for k dt seconds. Obstacle slots are padded with far-away
+dummies to the next size in ``obstacle_buckets``; one compiled solver per bucket, built lazily.
+The solver is FATROP (stage-wise structure, DESIGN.md section 9) with IPOPT as fallback.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+
+import casadi as ca
+import numpy as np
+
+from icoil.co.geometry import Footprint, LotBounds, box_distance, boxes_to_rows, wall_clearance
+
+__all__ = ["MPCConfig", "MPCResult", "MPC", "NX", "NU"]
+
+log = logging.getLogger(__name__)
+NX, NU, NREF, NOBS = 5, 2, 5, 8
+_DUMMY = np.array([1e4, 1e4, 1.0, 0.0, 1e-3, 1e-3, 0.0, 0.0])
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class MPCConfig:
+    """MPC settings. Speeds m/s, angles rad, lengths m, times s."""
+
+    horizon: int = 20
+    dt_s: float = 0.1
+    max_fwd_speed_mps: float = 0.35
+    max_rev_speed_mps: float = 0.25
+    max_steer_rad: float = 0.5
+    max_accel_mps2: float = 1.0
+    max_steer_rate_rps: float = 3.0
+    d_safe_m: float = 0.04
+    wall_margin_m: float = 0.01
+    w_pos: float = 10.0
+    w_heading: float = 2.0
+    w_speed: float = 1.0
+    w_accel: float = 0.1
+    w_steer_rate: float = 0.05
+    w_terminal: float = 5.0
+    obstacle_buckets: tuple[int, ...] = (0, 1, 2, 3, 4, 5, 6, 8, 10)
+    reach_m: float = 1.5            # obstacles farther than this from the car are ignored
+    solver: str = "fatrop"          # "fatrop" or "ipopt"; the other one is the fallback
+    fallback_solver: bool = True
+    max_iter: int = 60
+    tol: float = 1e-4
+    constraint_tol_m: float = 2e-3  # accepted violation when checking a returned plan
+    mu_init: float = 1e-4
+    jit: bool = False               # compile the NLP functions to C (needs a C compiler)
+
+
+@dataclasses.dataclass(frozen=True)
+class MPCResult:
+    """Outcome of one solve. ``ok`` False means: do not follow, brake (``status`` says why)."""
+
+    ok: bool
+    status: str
+    states: np.ndarray          # (H+1, 5) predicted states (x, y, yaw, v, delta)
+    inputs: np.ndarray          # (H, 2) accel, steer rate
+    solve_time_s: float
+    solver: str
+    n_obstacles: int
+    iterations: int = 0
+
+
+def _rk4(f, s, u, dt):
+    k1 = f(s, u)
+    k2 = f(s + 0.5 * dt * k1, u)
+    k3 = f(s + 0.5 * dt * k2, u)
+    k4 = f(s + dt * k3, u)
+    return s + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+class _Problem:
+    """One NLP for K obstacle slots, laid out stage by stage for FATROP."""
+
+    def __init__(self, cfg: MPCConfig, fp: Footprint, k_obs: int, solver: str):
+        H, dt = cfg.horizon, cfg.dt_s
+        self.k_obs, self.solver_name = k_obs, solver
+        s, u = ca.SX.sym("s", NX), ca.SX.sym("u", NU)
+        rhs = ca.vertcat(s[3] * ca.cos(s[2]), s[3] * ca.sin(s[2]),
+                         s[3] * ca.tan(s[4]) / fp.WHEELBASE_M, u[0], u[1])
+        fc = ca.Function("f", [s, u], [rhs])
+        F = ca.Function("F", [s, u], [_rk4(fc, s, u, dt)])
+        s0 = ca.SX.sym("s0", NX)
+        ref = ca.SX.sym("ref", NREF, H)
+        obs = ca.SX.sym("obs", NOBS, k_obs)
+        p = ca.vertcat(s0, ca.vec(ref), ca.vec(obs))
+        X = [ca.SX.sym(f"x{k}", NX) for k in range(H + 1)]
+        U = [ca.SX.sym(f"u{k}", NU) for k in range(H)]
+        rad2 = (fp.circle_radius_m + cfg.d_safe_m) ** 2
+        offs, corners = fp.circle_offsets_m, fp.corners_m
+
+        def path_g(xk, k):
+            g, kinds = [], []
+            c, sn = ca.cos(xk[2]), ca.sin(xk[2])
+            for j in range(k_obs):
+                o = obs[:, j]
+                bx, by = o[0] + o[6] * k * dt, o[1] + o[7] * k * dt
+                for off in offs:
+                    dx, dy = xk[0] + c * off - bx, xk[1] + sn * off - by
+                    uu = o[2] * dx + o[3] * dy
+                    vv = -o[3] * dx + o[2] * dy
+                    du = ca.fmax(ca.fabs(uu) - o[4], 0.0)
+                    dv = ca.fmax(ca.fabs(vv) - o[5], 0.0)
+                    pen = ca.fmax(-ca.fmax(ca.fabs(uu) - o[4], ca.fabs(vv) - o[5]), 0.0)
+                    g.append(du * du + dv * dv - pen * pen)
+                    kinds.append("obs")
+            for ax, ay in corners:
+                g.append(xk[0] + c * ax - sn * ay)
+                kinds.append("wx")
+                g.append(xk[1] + sn * ax + c * ay)
+                kinds.append("wy")
+            return g, kinds
+
+        def stage_cost(xk, r, w):
+            e = (cfg.w_pos * ((xk[0] - r[0]) ** 2 + (xk[1] - r[1]) ** 2)
+                 + cfg.w_heading * ((ca.cos(xk[2]) - r[2]) ** 2 + (ca.sin(xk[2]) - r[3]) ** 2)
+                 + cfg.w_speed * (xk[3] - r[4]) ** 2)
+            return w * e
+
+        w, g, self.kinds = [], [], []
+        J = 0
+        for k in range(H):
+            w += [X[k], U[k]]
+            g.append(X[k + 1] - F(X[k], U[k]))
+            self.kinds += ["eq"] * NX
+            if k == 0:
+                g.append(X[0] - s0)
+                self.kinds += ["eq"] * NX
+            else:
+                gk, kk = path_g(X[k], k)
+                g += gk
+                self.kinds += kk
+                J += stage_cost(X[k], ref[:, k - 1], 1.0)
+            J += cfg.w_accel * U[k][0] ** 2 + cfg.w_steer_rate * U[k][1] ** 2
+        w.append(X[H])
+        gk, kk = path_g(X[H], H)
+        g += gk
+        self.kinds += kk
+        J += stage_cost(X[H], ref[:, H - 1], cfg.w_terminal)
+        self.kinds = np.array(self.kinds)
+        self.rad2 = rad2
+        nlp = {"x": ca.vertcat(*w), "p": p, "f": J, "g": ca.vertcat(*g)}
+        eq = [bool(k == "eq") for k in self.kinds]
+        if solver == "fatrop":
+            opts = {"structure_detection": "auto", "equality": eq, "print_time": False,
+                    "fatrop": {"print_level": 0, "max_iter": cfg.max_iter, "tol": cfg.tol,
+                               "mu_init": cfg.mu_init}}
+        else:
+            opts = {"print_time": False,
+                    "ipopt": {"print_level": 0, "max_iter": cfg.max_iter, "tol": cfg.tol,
+                              "sb": "yes", "warm_start_init_point": "yes", "mu_init": cfg.mu_init}}
+        if cfg.jit:
+            opts.update({"jit": True, "compiler": "shell",
+                         "jit_options": {"flags": ["-O1"], "verbose": False}})
+        self.solver = ca.nlpsol(f"mpc_{solver}_{k_obs}", solver, nlp, opts)
+        self.n_w = int(nlp["x"].shape[0])
+
+
+class MPC:
+    """The CO MPC. ``solve(state, ref, boxes, lot, v_bounds)`` -> :class:`MPCResult`."""
+
+    def __init__(self, cfg: MPCConfig = MPCConfig(), fp: Footprint = Footprint()):
+        self.cfg, self.fp = cfg, fp
+        self._problems: dict[tuple[str, int], _Problem] = {}
+        self._warm: np.ndarray | None = None   # (H+1, NX+NU) last accepted solution
+
+    def reset(self) -> None:
+        """Forget the warm start (after a fallback, a replan or a segment switch)."""
+        self._warm = None
+
+    def problem(self, k_obs: int, solver: str | None = None) -> _Problem:
+        """The compiled problem for the smallest bucket holding ``k_obs`` obstacles."""
+        solver = solver or self.cfg.solver
+        bucket = next((b for b in sorted(self.cfg.obstacle_buckets) if b >= k_obs),
+                      max(self.cfg.obstacle_buckets))
+        key = (solver, bucket)
+        if key not in self._problems:
+            t0 = time.perf_counter()
+            self._problems[key] = _Problem(self.cfg, self.fp, bucket, solver)
+            log.info("built %s MPC for %d obstacles in %.2f s", solver, bucket,
+                     time.perf_counter() - t0)
+        return self._problems[key]
+
+    def select_obstacles(self, state: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """Rows of the boxes within ``reach_m`` of the car over the horizon, nearest first."""
+        if len(rows) == 0:
+            return rows
+        T = self.cfg.horizon * self.cfg.dt_s
+        d_now = box_distance(state[0], state[1], rows)
+        moved = rows.copy()
+        moved[:, 0:2] += rows[:, 6:8] * T
+        d = np.minimum(d_now, box_distance(state[0], state[1], moved))
+        keep = np.argsort(d)[: max(self.cfg.obstacle_buckets)]
+        keep = keep[d[keep] <= self.cfg.reach_m + self.fp.LENGTH_M]
+        if len(rows) > len(keep):
+            log.debug("MPC ignores %d far obstacles", len(rows) - len(keep))
+        return rows[keep]
+
+    def _guess(self, state: np.ndarray, ref: np.ndarray, H: int) -> np.ndarray:
+        if self._warm is not None:
+            z = np.vstack([self._warm[1:], self._warm[-1:]])
+            z[-1, NX:] = 0.0
+        else:
+            # cold start: stand still at the current pose (feasible whenever the start is clear)
+            z = np.zeros((H + 1, NX + NU))
+            z[:, 0:NX] = state
+            z[1:, 3] = 0.0
+        z[0, 0:NX] = state
+        return z
+
+    def solve(self, state, ref: np.ndarray, boxes, lot: LotBounds, direction: int = 1,
+              solver: str | None = None) -> MPCResult:
+        """One MPC solve.
+
+        ``state`` (x, y, yaw, v, delta); ``ref`` (H, 5) rows (x*, y*, cos yaw*, sin yaw*, v*)
+        for steps 1..H; ``boxes`` Box list or (K, 8) rows; ``direction`` +1 forward, -1 reverse
+        limits the speed sign on steps 1..H (so the car never creeps the wrong way).
+        """
+        cfg, H = self.cfg, self.cfg.horizon
+        t0 = time.perf_counter()
+        state = np.asarray(state, float)
+        rows = boxes if isinstance(boxes, np.ndarray) else boxes_to_rows(list(boxes))
+        rows = self.select_obstacles(state, rows)
+        empty = (np.zeros((H + 1, NX)), np.zeros((H, NU)))
+        if not np.all(np.isfinite(state)) or not np.all(np.isfinite(ref)):
+            return MPCResult(False, "invalid_input", *empty, time.perf_counter() - t0, "none", len(rows))
+        if self._clearance(state[None, :], rows, lot, 0, d_safe_m=0.0) < -cfg.constraint_tol_m:
+            self.reset()
+            return MPCResult(False, "infeasible_start", *empty, time.perf_counter() - t0, "none",
+                             len(rows))
+        order = [solver or cfg.solver]
+        if cfg.fallback_solver and solver is None:
+            order.append("ipopt" if order[0] == "fatrop" else "fatrop")
+        res = None
+        for name in order:
+            res = self._solve_with(name, state, ref, rows, lot, direction, t0)
+            if res.ok:
+                self._warm = np.column_stack([res.states, np.vstack([res.inputs, [0.0, 0.0]])])
+                return res
+            self.reset()
+            log.debug("MPC %s failed: %s", name, res.status)
+        return res
+
+    def _bounds(self, prob: _Problem, state, lot: LotBounds, direction: int):
+        cfg, H = self.cfg, self.cfg.horizon
+        lbx = np.full((H + 1, NX + NU), -np.inf)
+        ubx = np.full((H + 1, NX + NU), np.inf)
+        vmax = cfg.max_fwd_speed_mps if direction >= 0 else 0.0
+        vmin = 0.0 if direction >= 0 else -cfg.max_rev_speed_mps
+        ramp = 0.9 * cfg.max_accel_mps2 * cfg.dt_s * np.arange(1, H + 1)
+        lbx[1:, 3] = np.minimum(vmin, state[3] + ramp)
+        ubx[1:, 3] = np.maximum(vmax, state[3] - ramp)
+        lbx[1:, 4], ubx[1:, 4] = -cfg.max_steer_rad, cfg.max_steer_rad
+        lbx[:, 5], ubx[:, 5] = -cfg.max_accel_mps2, cfg.max_accel_mps2
+        lbx[:, 6], ubx[:, 6] = -cfg.max_steer_rate_rps, cfg.max_steer_rate_rps
+        lbx, ubx = lbx.ravel()[: prob.n_w], ubx.ravel()[: prob.n_w]
+        kinds = prob.kinds
+        m = cfg.wall_margin_m
+        lbg = np.where(kinds == "eq", 0.0, np.where(kinds == "obs", prob.rad2,
+                       np.where(kinds == "wx", lot.x_min + m, lot.y_min + m)))
+        ubg = np.where(kinds == "eq", 0.0, np.where(kinds == "obs", np.inf,
+                       np.where(kinds == "wx", lot.x_max - m, lot.y_max - m)))
+        return lbx, ubx, lbg, ubg
+
+    def _solve_with(self, name, state, ref, rows, lot, direction, t0) -> MPCResult:
+        cfg, H = self.cfg, self.cfg.horizon
+        prob = self.problem(len(rows), name)
+        obs = np.tile(_DUMMY, (prob.k_obs, 1))
+        obs[: len(rows)] = rows
+        p = np.concatenate([state, ref.T.ravel(order="F"), obs.T.ravel(order="F")])
+        z0 = self._guess(state, ref, H).ravel()[: prob.n_w]
+        lbx, ubx, lbg, ubg = self._bounds(prob, state, lot, direction)
+        z0 = np.clip(z0, lbx, ubx)
+        try:
+            sol = prob.solver(x0=z0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+            stats = prob.solver.stats()
+        except RuntimeError as exc:   # CasADi raises on NaN in user functions
+            return MPCResult(False, f"solver_error: {exc}", np.zeros((H + 1, NX)),
+                             np.zeros((H, NU)), time.perf_counter() - t0, name, len(rows))
+        z = np.concatenate([np.asarray(sol["x"]).ravel(), np.zeros(NU)]).reshape(H + 1, NX + NU)
+        states, inputs = z[:, :NX], z[:H, NX:]
+        status = str(stats.get("return_status", "unknown"))
+        ok = bool(stats.get("success", False)) and np.all(np.isfinite(z))
+        if ok and self._clearance(states[1:], rows, lot, 1) < -cfg.constraint_tol_m:
+            ok, status = False, "constraint_violation"
+        return MPCResult(ok, status if not ok else "ok", states, inputs,
+                         time.perf_counter() - t0, name, len(rows),
+                         int(stats.get("iter_count", 0)))
+
+    def _clearance(self, states: np.ndarray, rows: np.ndarray, lot: LotBounds, k0: int,
+                   d_safe_m: float | None = None) -> float:
+        """Worst margin (m) of ``states`` (steps k0, k0+1, ...) against d_safe and the walls.
+
+        With ``d_safe_m=0`` it measures plain overlap (the start-state check).
+        """
+        cfg = self.cfg
+        d_safe = cfg.d_safe_m if d_safe_m is None else d_safe_m
+        wall_m = cfg.wall_margin_m if d_safe_m is None else 0.0
+        worst = float(np.min(wall_clearance(self.fp, states[:, 0], states[:, 1], states[:, 2], lot))
+                      - wall_m)
+        if len(rows):
+            t = (k0 + np.arange(len(states))) * cfg.dt_s                       # (S,)
+            c = self.fp.circles_world(states[:, 0], states[:, 1], states[:, 2])  # (S, n, 2)
+            bx = rows[None, :, 0] + t[:, None] * rows[None, :, 6]               # (S, K)
+            by = rows[None, :, 1] + t[:, None] * rows[None, :, 7]
+            dx = c[:, :, None, 0] - bx[:, None, :]                              # (S, n, K)
+            dy = c[:, :, None, 1] - by[:, None, :]
+            u = rows[:, 2] * dx + rows[:, 3] * dy
+            v = -rows[:, 3] * dx + rows[:, 2] * dy
+            d = np.hypot(np.maximum(np.abs(u) - rows[:, 4], 0.0),
+                         np.maximum(np.abs(v) - rows[:, 5], 0.0))
+            worst = min(worst, float(d.min()) - self.fp.circle_radius_m - d_safe)
+        return worst

@@ -1,0 +1,49 @@
+"""Closed loop on the numpy plant (a test double of the twin): CO parks in slot 5."""
+
+import math
+
+import numpy as np
+import pytest
+
+from icoil.co.controller import COController, ParkingTask
+from icoil.co.geometry import Box, Footprint, boxes_to_rows, footprint_clearance, wall_clearance
+from icoil.co.lot import LOT, parked_car, slot_goal
+from icoil.co.plant import BicyclePlant
+
+FP = Footprint()
+BOXES = [parked_car(4, 1), parked_car(6, 2), parked_car(8, 3)]
+
+
+def run(start, boxes_at, max_s=40.0):
+    task = ParkingTask(goal=slot_goal(5), lot=LOT)
+    ctl, plant = COController(), BicyclePlant(*start)
+    worst = math.inf
+    for i in range(int(max_s / 0.05)):
+        boxes = boxes_at(i * 0.05)
+        cmd, st = ctl.step(i * 50_000_000, plant.state, boxes, task)
+        plant.step(cmd, 0.05)
+        worst = min(worst, float(footprint_clearance(FP, plant.x, plant.y, plant.yaw, boxes_to_rows(boxes))),
+                    float(wall_clearance(FP, plant.x, plant.y, plant.yaw, LOT)))
+        if st.phase == "parked":
+            break
+    return plant, st, worst, task.goal
+
+
+@pytest.mark.parametrize("start", [(-1.8, 1.1, 0.1), (-0.8, 0.8, -0.2), (-1.2, 1.25, 0.26)])
+def test_parks_from_spawn(start):
+    plant, st, worst, goal = run(start, lambda t: BOXES)
+    assert st.phase == "parked"
+    assert abs(plant.x - goal.x) < 0.05
+    assert abs(math.atan2(math.sin(plant.yaw - goal.yaw), math.cos(plant.yaw - goal.yaw))) < math.radians(10)
+    assert abs(plant.v) < 0.05
+    assert worst > 0.0
+
+
+def test_parks_with_a_walking_pedestrian_without_collision():
+    def boxes_at(t):
+        phase = (0.15 * t + 0.6) % 3.2 - 1.6                  # back and forth in y in [0.1, 1.7]
+        y, vy = 0.1 + abs(phase), 0.15 * math.copysign(1.0, phase)
+        return BOXES + [Box(x=-1.2, y=y, yaw=0.0, length_m=0.12, width_m=0.12, vy=vy, kind="ped")]
+    plant, st, worst, goal = run((-1.8, 0.9, 0.0), boxes_at)
+    assert worst > 0.0
+    assert st.phase == "parked"

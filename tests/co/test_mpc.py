@@ -1,0 +1,96 @@
+"""The MPC: constraints hold on returned plans; bad starts give the safe fallback."""
+
+import math
+
+import numpy as np
+import pytest
+
+from icoil.co.controller import COController, ParkingTask
+from icoil.co.geometry import Box, Footprint, boxes_to_rows, box_distance, wall_clearance
+from icoil.co.lot import LOT, parked_car, slot_goal
+from icoil.co.mpc import MPC, MPCConfig
+
+CFG = MPCConfig()
+FP = Footprint()
+
+
+def straight_ref(x0, y, v=0.35, H=CFG.horizon, dt=CFG.dt_s):
+    ref = np.zeros((H, 5))
+    ref[:, 0] = x0 + v * dt * np.arange(1, H + 1)
+    ref[:, 1], ref[:, 2], ref[:, 4] = y, 1.0, v
+    return ref
+
+
+def assert_plan_safe(res, boxes, tol=CFG.constraint_tol_m):
+    rows = boxes_to_rows(boxes)
+    s = res.states
+    for k in range(1, len(s)):
+        c = FP.circles_world(s[k, 0], s[k, 1], s[k, 2])
+        moved = rows.copy()
+        moved[:, 0:2] += k * CFG.dt_s * rows[:, 6:8]
+        d = box_distance(c[:, 0], c[:, 1], moved)
+        assert d.min() >= FP.circle_radius_m + CFG.d_safe_m - tol, (k, d.min())
+    assert wall_clearance(FP, s[1:, 0], s[1:, 1], s[1:, 2], LOT).min() >= CFG.wall_margin_m - tol
+
+
+@pytest.fixture(scope="module", params=["fatrop", "ipopt"])
+def mpc(request):
+    return MPC(MPCConfig(solver=request.param, fallback_solver=False))
+
+
+def test_stops_before_obstacle_on_the_reference(mpc):
+    mpc.reset()
+    boxes = [Box(x=-0.2, y=0.52, yaw=0.0, length_m=0.2, width_m=0.2)]
+    state = np.array([-1.0, 0.5, 0.0, 0.2, 0.0])
+    for _ in range(25):
+        res = mpc.solve(state, straight_ref(state[0], 0.5), boxes, LOT, 1)
+        assert res.ok, res.status
+        assert_plan_safe(res, boxes)
+        state = res.states[1]
+    assert res.solver == mpc.cfg.solver
+
+
+def test_moving_obstacle_predicted_and_avoided(mpc):
+    mpc.reset()
+    walker = Box(x=0.0, y=0.0, yaw=0.0, length_m=0.12, width_m=0.12, vy=0.15, kind="ped")
+    state = np.array([-0.9, 0.6, 0.0, 0.3, 0.0])
+    for k in range(30):
+        boxes = [walker.at(k * CFG.dt_s), parked_car(4, 1), parked_car(6, 2)]
+        res = mpc.solve(state, straight_ref(state[0], 0.6), boxes, LOT, 1)
+        assert res.ok, res.status
+        assert_plan_safe(res, boxes)
+        state = res.states[1]
+
+
+def test_reverse_near_parked_cars_and_wall(mpc):
+    mpc.reset()
+    goal = slot_goal(5)
+    boxes = [parked_car(4, 1), parked_car(6, 2)]
+    state = np.array([goal.x, goal.y + 0.4, goal.yaw, 0.0, 0.0])
+    H = CFG.horizon
+    ref = np.zeros((H, 5))
+    ref[:, 0], ref[:, 2], ref[:, 3], ref[:, 4] = goal.x, 0.0, 1.0, -0.2
+    ref[:, 1] = np.maximum(goal.y - 0.2, state[1] - 0.2 * CFG.dt_s * np.arange(1, H + 1))  # past the wall
+    res = mpc.solve(state, ref, boxes, LOT, -1)
+    assert res.ok, res.status
+    assert_plan_safe(res, boxes)
+    assert np.all(res.states[1:, 3] <= 1e-6)
+
+
+def test_infeasible_start_gives_safe_fallback(mpc):
+    box = Box(x=0.0, y=0.5, yaw=0.0, length_m=0.4, width_m=0.3)
+    state = np.array([-0.1, 0.5, 0.0, 0.2, 0.0])           # car overlaps the box
+    res = mpc.solve(state, straight_ref(state[0], 0.5), [box], LOT, 1)
+    assert not res.ok and res.status == "infeasible_start"
+    res = mpc.solve(np.array([math.nan, 0.5, 0.0, 0.0, 0.0]), straight_ref(0.0, 0.5), [], LOT, 1)
+    assert not res.ok
+
+
+def test_controller_brakes_on_infeasible_start_and_bad_input():
+    ctl = COController()
+    task = ParkingTask(goal=slot_goal(5), lot=LOT)
+    boxes = [parked_car(4, 1), parked_car(6, 2), Box(x=-1.0, y=1.0, yaw=0.0, length_m=0.46, width_m=0.29)]
+    cmd, st = ctl.step(0, (-1.1, 1.0, 0.0, 0.1, 0.0), boxes, task)
+    assert cmd.brake == 1.0 and cmd.throttle == 0.0 and not st.mpc_ok
+    cmd, st = ctl.step(50_000_000, (math.nan, 1.0, 0.0, 0.0, None), boxes, task)
+    assert cmd.brake == 1.0 and cmd.throttle == 0.0 and st.phase == "invalid_input"
