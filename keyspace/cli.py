@@ -21,7 +21,7 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
                         f"default: a peer connecting to {DEFAULT_ROUTER_ENDPOINT})")
     g.add_argument("--connect", metavar="ENDPOINT", action="append",
                    help=f"router endpoint to connect to (repeatable; default {DEFAULT_ROUTER_ENDPOINT})")
-    g.add_argument("--mode", choices=("peer", "client"), help="zenoh session mode (default peer)")
+    g.add_argument("--zenoh-mode", choices=("peer", "client"), help="zenoh session mode (default peer)")
     g.add_argument("--domain", type=int, metavar="ID", help="ROS domain id (default $ROS_DOMAIN_ID or 0)")
 
 
@@ -30,9 +30,9 @@ def session_config(args: argparse.Namespace) -> SessionConfig:
     return SessionConfig.from_env(
         config_file=getattr(args, "zenoh_config", None),
         connect=tuple(args.connect) if getattr(args, "connect", None) else None,
-        mode=getattr(args, "mode", None),
+        mode=getattr(args, "zenoh_mode", None),
         domain_id=getattr(args, "domain", None),
-        listen=() if getattr(args, "mode", None) == "client" else None,
+        listen=() if getattr(args, "zenoh_mode", None) == "client" else None,
     )
 
 

@@ -79,8 +79,8 @@ def zenoh_argv(args: argparse.Namespace) -> list[str]:
         out += ["--zenoh-config", args.zenoh_config]
     for ep in args.connect or ():
         out += ["--connect", ep]
-    if args.mode:
-        out += ["--mode", args.mode]
+    if args.zenoh_mode:
+        out += ["--zenoh-mode", args.zenoh_mode]
     if args.domain is not None:
         out += ["--domain", str(args.domain)]
     return out
