@@ -1,0 +1,83 @@
+"""End to end through a real router: twin node (lockstep, cameras) -> perceive node -> boxes."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import numpy as np
+
+from icoil.perception.node import PerceptionNode, PerceptionNodeConfig
+from keyspace import msgs, topics
+from keyspace.keys import SENSOR_QOS
+from keyspace.node import Node
+from twin.config import TwinConfig
+from twin.node import TwinNode, TwinNodeConfig
+from twin.scenarios import make_scenario
+from twin.sim import TwinSim
+
+
+def test_twin_to_perception_to_detections(zenoh_config):
+    config = TwinConfig().override("judge", timeout_s=1.5)
+    got_det: list = []
+    got_bev: list = []
+    with Node("twin", "/twin", config=zenoh_config) as tn, Node("perception", "/twin", config=zenoh_config) as pn, \
+            Node("ctl", "/twin", config=zenoh_config) as cn, TwinSim(config) as sim, \
+            PerceptionNode(pn, PerceptionNodeConfig()) as perception:
+        cmd = cn.create_publisher(topics.CONTROL_CMD.resolve("/twin"), topics.CONTROL_CMD.typename)
+        cn.create_subscription(topics.ODOM.resolve("/twin"), topics.ODOM.typename,
+                               lambda m, i: cmd.publish(msgs.vehicle_control(msgs.stamp_ns(m.header), throttle=0.2)))
+        cn.create_subscription(topics.DETECTIONS.resolve("/twin"), topics.DETECTIONS.typename,
+                               lambda m, i: got_det.append(m))
+        cn.create_subscription(topics.BEV_IMAGE.resolve("/twin"), topics.BEV_IMAGE.typename,
+                               lambda m, i: got_bev.append(m), qos=SENSOR_QOS)
+        # bad input first: a malformed image (data shorter than step x height) is counted, not fatal
+        bad = cn.create_publisher(topics.CAMERA_IMAGE.resolve("/twin", "front"), topics.CAMERA_IMAGE.typename,
+                                  SENSOR_QOS)
+        twin = TwinNode(sim, tn, TwinNodeConfig(lockstep=True, compute_latency="zero", cameras=True,
+                                                command_wait_s=2.0))
+        time.sleep(0.5)
+        img = msgs.image(np.zeros((4, 4, 3), np.uint8), 1, "twin/front_optical")
+        img.data = img.data[:10]
+        bad.publish(img)
+        scenario = make_scenario("normal", 3, config=config)
+        record = twin.run_episode(scenario)
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and perception.counts["frames"] < 28:
+            time.sleep(0.05)
+        time.sleep(0.3)
+        gt = sim.objects(include_walls=False)
+        counts = dict(perception.counts)
+    assert record.outcome == "timeout"
+    assert counts["bad_images"] >= 1 and counts["errors"] == 0
+    assert counts["frames"] >= 25, counts  # 30 frames, the first may precede the calibration
+    assert len(got_bev) >= 25 and got_bev[-1].width == 160 and got_bev[-1].encoding == "rgb8"
+    last = got_det[-1]
+    assert last.header.frame_id == "twin/odom" and last.detections
+    stamps = [msgs.stamp_ns(m.header) for m in got_det]
+    assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
+    boxes = [msgs.detection_box(d) for d in last.detections]
+    # the goal's neighbours (slots 4 and 6) are found within 10 cm, with stable track ids
+    cars = [g for g in gt if g.kind == "parked_car"][:2]
+    for g in cars:
+        e = min(math.hypot(b[0] - g.x_m, b[1] - g.y_m) for b in boxes if b[5] == "parked_car")
+        assert e < 0.10, (g, boxes)
+    first_ids = {d.id for d in got_det[len(got_det) // 2].detections if d.results[0].hypothesis.class_id == "parked_car"}
+    assert first_ids & {b[7] for b in boxes}
+
+
+def test_frames_without_calibration_are_counted(zenoh_config):
+    with Node("perception", "/twin", config=zenoh_config) as pn, Node("src", "/twin", config=zenoh_config) as sn, \
+            PerceptionNode(pn, PerceptionNodeConfig()) as perception:
+        pubs = {c: sn.create_publisher(topics.CAMERA_IMAGE.resolve("/twin", c), topics.CAMERA_IMAGE.typename, SENSOR_QOS)
+                for c in topics.CAMERAS}
+        time.sleep(0.5)
+        for stamp in (10, 20):
+            for c, p in pubs.items():
+                p.publish(msgs.image(np.zeros((120, 160, 3), np.uint8), stamp, f"twin/{c}_optical"))
+        deadline = time.monotonic() + 3
+        while time.monotonic() < deadline and perception.counts["no_calibration"] < 2:
+            time.sleep(0.05)
+        assert perception.counts["no_calibration"] == 2 and perception.counts["frames"] == 0
+        assert threading.active_count() > 0
