@@ -36,6 +36,20 @@ def session_config(args: argparse.Namespace) -> SessionConfig:
     )
 
 
+def zenoh_argv(args: argparse.Namespace) -> list[str]:
+    """The Zenoh options of ``args`` as argv, to hand on to a child process (launchers)."""
+    out: list[str] = []
+    if getattr(args, "zenoh_config", None):
+        out += ["--zenoh-config", args.zenoh_config]
+    for ep in getattr(args, "connect", None) or ():
+        out += ["--connect", ep]
+    if getattr(args, "zenoh_mode", None):
+        out += ["--zenoh-mode", args.zenoh_mode]
+    if getattr(args, "domain", None) is not None:
+        out += ["--domain", str(args.domain)]
+    return out
+
+
 def add_log_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
     parser.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")

@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.progress:
                 from tqdm import tqdm
                 bar = tqdm(total=config.judge.timeout_s, unit="sim s", desc=f"seed {seed}", file=sys.stderr,
-                           bar_format="{desc}: {n:.1f}/{total:.0f} sim s |{bar}| {elapsed}")
+                           bar_format="{desc}: {n:.1f}/{total:.0f} sim s |{bar}| {elapsed}", mininterval=1.0)
             on_frame = (lambda st: bar.update(st.sim_time_s - bar.n)) if bar else None
             try:
                 record = twin.run_episode(scenario, on_frame)

@@ -108,7 +108,7 @@ class Footprint:
 
     LENGTH_M: float = 0.46
     WIDTH_M: float = 0.29
-    REAR_OVERHANG_M: float = 0.07
+    REAR_OVERHANG_M: float = 0.05  # measured on the twin's racecar (docs/twin.md)
     WHEELBASE_M: float = 0.325
     n_circles: int = 3
 

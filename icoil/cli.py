@@ -1,0 +1,59 @@
+"""``icoil drive``: the controller node."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+
+MODES = ("co",)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from keyspace.cli import add_log_args, add_zenoh_args
+
+    p = argparse.ArgumentParser(prog="icoil drive", description=drive_main.__doc__)
+    p.add_argument("--mode", default="co", choices=MODES, help="controller mode (default co)")
+    p.add_argument("--ns", default="/twin", help="vehicle namespace: /twin, /car, ... (default /twin)")
+    p.add_argument("--boxes", default="ground-truth", choices=("ground-truth", "perception"),
+                   help="obstacle boxes from the twin's ground truth or from `icoil perceive`")
+    p.add_argument("--frames", type=int, metavar="N", help="exit after N frames")
+    p.add_argument("--inputs-wait", type=float, default=2.0, metavar="S",
+                   help="wait this long for a frame's boxes on the same clock (default 2)")
+    add_zenoh_args(p)
+    add_log_args(p)
+    return p
+
+
+def make_policy(mode: str):
+    if mode == "co":
+        from icoil.co.node import COPolicy
+        return COPolicy()
+    raise SystemExit(f"icoil drive: mode {mode!r} is not available")
+
+
+def drive_main(argv: list[str] | None = None) -> int:
+    """Run the parking controller on the key space (it sees only the namespace's topics)."""
+    args = build_parser().parse_args(argv)
+    from keyspace.cli import session_config, setup_logging
+    from keyspace.node import Node
+
+    from icoil.controller_node import ControllerNode, ControllerNodeConfig
+
+    setup_logging(args)
+    policy = make_policy(args.mode)
+    cfg = ControllerNodeConfig(namespace=args.ns, boxes=args.boxes, inputs_wait_s=args.inputs_wait)
+    with Node(f"icoil_{args.mode}", args.ns, config=session_config(args)) as node:
+        ctl = ControllerNode(node, policy, cfg)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: ctl.stop())
+        worker = threading.Thread(target=ctl.run, kwargs={"max_frames": args.frames}, daemon=True)
+        worker.start()
+        while worker.is_alive():
+            worker.join(0.2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(drive_main())

@@ -1,0 +1,38 @@
+"""CO as a controller policy on the key space (``icoil drive --mode co``)."""
+
+from __future__ import annotations
+
+import time
+
+from icoil.co.controller import COConfig, COController
+from icoil.controller_node import Decision, Frame
+
+MODE_CO = 1
+
+
+class COPolicy:
+    """Wraps :class:`COController`: boxes + odometry in, command out."""
+
+    needs_bev = False
+
+    def __init__(self, config: COConfig | None = None):
+        self.controller = COController(config or COConfig())
+        self._path_id = None
+        self.solve_times: list[float] = []
+
+    def reset(self) -> None:
+        self.controller.reset()
+        self._path_id = None
+
+    def decide(self, frame: Frame) -> Decision:
+        t0 = time.perf_counter()
+        cmd, st = self.controller.step(frame.stamp_ns, frame.ego, frame.boxes, frame.task)
+        elapsed = time.perf_counter() - t0
+        self.solve_times.append(elapsed)
+        path = None
+        if self.controller.path is not None and id(self.controller.path) != self._path_id:
+            self._path_id = id(self.controller.path)
+            path = self.controller.path.waypoints()
+        detail = f"{st.phase} {st.mpc_status} seg {st.segment + 1}/{st.n_segments} replans {st.replans}"
+        return Decision(command=cmd, mode=MODE_CO, detail=detail, co_time_s=elapsed, path=path,
+                        extra={"phase": st.phase, "mpc_ok": st.mpc_ok, "solver": st.solver})

@@ -1,0 +1,257 @@
+"""The controller on the key space: one loop for every mode (CO, IL, iCOIL).
+
+It sees only topics under a vehicle namespace (``/twin`` or ``/car``): odometry, boxes
+(ground truth or perception: the flag picks the topic, nothing else), the parking task and,
+for IL, the BEV image. Each new odometry stamp is a frame; the node gathers that frame's
+inputs, asks its :class:`Policy` for a command, and publishes the command stamped with the
+frame it answers, plus a status.
+
+Frame assembly: boxes (and the BEV) stamped like the odometry are waited for up to
+``inputs_wait_s`` when they run on the same clock (stamps within ``same_clock_s``); from
+another clock (the car's bridge stamps odometry by wall time, the twin its boxes by sim
+time) the newest ones are used. Bad input never ends the loop: it is counted, reported on
+/diagnostics, and the car brakes when a frame cannot be trusted.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from keyspace import msgs, topics
+from keyspace.keys import SENSOR_QOS
+from keyspace.node import Node
+from keyspace.ratelimit import RateLimitedLog
+
+from icoil.co.lowlevel import BRAKE, Command
+from icoil.inputs import BoxVelocityEstimator, parking_task
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Frame:
+    """One frame's inputs, in the odom frame: ``ego`` = (x, y, yaw, v, delta or None)."""
+
+    stamp_ns: int
+    ego: tuple
+    boxes: list
+    task: Any
+    bev: Any = None  # sensor_msgs/Image or None
+    boxes_fresh: bool = True
+
+
+@dataclass
+class Decision:
+    """A policy's answer: the command and what the status message reports."""
+
+    command: Command
+    mode: int  # icoil_msgs/ControllerStatus MODE_*
+    detail: str = ""
+    il_time_s: float = 0.0
+    co_time_s: float = 0.0
+    uncertainty: float = 0.0
+    complexity: float = 0.0
+    ratio: float = 0.0
+    lambda_threshold: float = 0.0
+    guard_frames_left: int = 0
+    entropy: float = 0.0
+    path: Any = None  # (N, >=3) array of x, y, yaw when (re)planned
+    extra: dict = field(default_factory=dict)
+
+
+class Policy(Protocol):
+    needs_bev: bool
+
+    def reset(self) -> None: ...
+
+    def decide(self, frame: Frame) -> Decision: ...
+
+
+@dataclass(frozen=True, kw_only=True)
+class ControllerNodeConfig:
+    namespace: str = topics.TWIN_NS
+    boxes: str = "ground-truth"  # "ground-truth" | "perception"
+    inputs_wait_s: float = 2.0
+    same_clock_s: float = 1.0
+    odom_timeout_s: float = 0.5
+
+
+class _ByStamp:
+    """The last few messages of a topic, by header stamp."""
+
+    def __init__(self, keep: int = 20):
+        self.keep = keep
+        self._items: OrderedDict[int, Any] = OrderedDict()
+        self._cond = threading.Condition()
+
+    def add(self, msg, info) -> None:
+        with self._cond:
+            self._items[msgs.stamp_ns(msg.header)] = msg
+            while len(self._items) > self.keep:
+                self._items.popitem(last=False)
+            self._cond.notify_all()
+
+    def latest(self):
+        with self._cond:
+            return next(reversed(self._items.items())) if self._items else None
+
+    def get(self, stamp: int, wait_s: float, same_clock_s: float):
+        """(msg, exact) for ``stamp``: waits for it when the stream runs on the same clock."""
+        deadline = time.monotonic() + wait_s
+        with self._cond:
+            while True:
+                if stamp in self._items:
+                    return self._items[stamp], True
+                last = next(reversed(self._items)) if self._items else None
+                same_clock = last is not None and abs(last - stamp) <= same_clock_s * 1e9
+                if (last is not None and (not same_clock or last > stamp)) or time.monotonic() >= deadline:
+                    return (self._items[last], False) if last is not None else (None, False)
+                self._cond.wait(min(0.02, max(0.0, deadline - time.monotonic())))
+
+
+class ControllerNode:
+    """Runs a :class:`Policy` on a :class:`Node`; ``run()`` until ``stop()``."""
+
+    def __init__(self, node: Node, policy: Policy, config: ControllerNodeConfig | None = None):
+        self.node, self.policy = node, policy
+        self.config = cfg = config or ControllerNodeConfig()
+        ns = cfg.namespace
+        box_spec = topics.GT_DETECTIONS if cfg.boxes == "ground-truth" else topics.DETECTIONS
+        if cfg.boxes not in ("ground-truth", "perception"):
+            raise ValueError(f"boxes must be ground-truth or perception, not {cfg.boxes!r}")
+        self.boxes_by_stamp = _ByStamp()
+        self.bev_by_stamp = _ByStamp(keep=5)
+        self.estimator = BoxVelocityEstimator()
+        self.s_odom = node.create_subscription(topics.ODOM.resolve(ns), topics.ODOM.typename)
+        self.s_boxes = node.create_subscription(box_spec.resolve(ns), box_spec.typename, self.boxes_by_stamp.add)
+        self.s_task = node.create_subscription(topics.PARKING_TASK.resolve(ns), topics.PARKING_TASK.typename)
+        self.s_bev = (node.create_subscription(topics.BEV_IMAGE.resolve(ns), topics.BEV_IMAGE.typename,
+                                               self.bev_by_stamp.add, qos=SENSOR_QOS)
+                      if policy.needs_bev else None)
+        self.p_cmd = node.create_publisher(topics.CONTROL_CMD.resolve(ns), topics.CONTROL_CMD.typename)
+        self.p_status = node.create_publisher(topics.ICOIL_STATUS.resolve(ns), topics.ICOIL_STATUS.typename)
+        self.p_path = node.create_publisher(topics.PLAN.resolve(ns), topics.PLAN.typename)
+        self.p_diag = node.create_publisher(topics.DIAGNOSTICS.resolve(ns), topics.DIAGNOSTICS.typename)
+        self._stop = threading.Event()
+        self._prefix = ns.strip("/").replace("/", "_")
+        self.frames = 0
+        self.stale_inputs = 0
+        self.bad_task = 0
+        self.no_task_frames = 0
+        self.errors = 0
+        self._last_stamp: int | None = None
+        self._task_msg = None
+        self._task = None
+        self._warn = RateLimitedLog(log, 2.0)
+        self.decisions: list[tuple[int, Decision]] = []  # kept small; for tests and summaries
+        self.keep_decisions = 0
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def run(self, max_frames: int | None = None) -> None:
+        seen = 0
+        last_diag = 0.0
+        while not self._stop.is_set() and (max_frames is None or self.frames < max_frames):
+            got = self.s_odom.wait(0.2, after=seen)
+            if got is None:
+                continue
+            seen = self.s_odom.received
+            odom, _ = got
+            try:
+                self._frame(odom)
+            except Exception as exc:  # the loop must survive anything one frame does
+                self.errors += 1
+                self._warn.error("controller frame failed (%d so far): %s: %s", self.errors,
+                                 type(exc).__name__, exc)
+                self._publish(msgs.stamp_ns(odom.header), Decision(command=BRAKE, mode=2, detail=f"error: {exc}"))
+            if time.monotonic() - last_diag > 1.0:
+                last_diag = time.monotonic()
+                self._diagnostics(msgs.stamp_ns(odom.header))
+
+    def _frame(self, odom) -> None:
+        cfg = self.config
+        stamp = msgs.stamp_ns(odom.header)
+        if self._last_stamp is not None and stamp < self._last_stamp - int(1e9):
+            log.info("odometry went back in time: a new episode; resetting the controller")
+            self.policy.reset()
+            self.estimator.reset()
+            self._last_stamp = None
+        if self._last_stamp is not None and stamp <= self._last_stamp:
+            return
+        self._last_stamp = stamp
+        x, y, yaw, v, _ = msgs.odometry_state(odom)
+        task = self._current_task()
+        if task is None:
+            self.no_task_frames += 1
+            self._warn.warning("no parking task yet on %s: braking", self.s_task.topic)
+            self._publish(stamp, Decision(command=BRAKE, mode=2, detail="no parking task"))
+            return
+        boxes_msg, exact = self.boxes_by_stamp.get(stamp, cfg.inputs_wait_s, cfg.same_clock_s)
+        bev = None
+        if self.s_bev is not None:
+            bev, bev_exact = self.bev_by_stamp.get(stamp, cfg.inputs_wait_s, cfg.same_clock_s)
+            exact = exact and bev_exact
+        if boxes_msg is None:
+            self.stale_inputs += 1
+            self._publish(stamp, Decision(command=BRAKE, mode=2, detail="no boxes yet"))
+            return
+        if not exact:
+            self.stale_inputs += 1
+        boxes = self.estimator.update(boxes_msg)
+        frame = Frame(stamp_ns=stamp, ego=(x, y, yaw, v, None), boxes=boxes, task=task, bev=bev,
+                      boxes_fresh=exact)
+        decision = self.policy.decide(frame)
+        self.frames += 1
+        self._publish(stamp, decision)
+        if decision.path is not None:
+            self._publish_path(stamp, decision.path)
+
+    def _current_task(self):
+        got = self.s_task.latest()
+        if got is None:
+            return None
+        msg = got[0]
+        if msg is not self._task_msg:
+            self._task_msg = msg
+            try:
+                self._task = parking_task(msg)
+            except ValueError as exc:
+                self.bad_task += 1
+                self._warn.warning("bad parking task ignored: %s", exc)
+        return self._task
+
+    def _publish(self, stamp: int, d: Decision) -> None:
+        c = d.command
+        self.p_cmd.publish(msgs.vehicle_control(stamp, throttle=c.throttle, steer=c.steer, brake=c.brake,
+                                                reverse=c.reverse, hand_brake=c.hand_brake), stamp)
+        CS = msgs.T("icoil_msgs/msg/ControllerStatus")
+        f = lambda v: float(v) if v is not None and math.isfinite(v) else 0.0  # noqa: E731
+        self.p_status.publish(CS(
+            header=msgs.header(stamp), mode=d.mode, uncertainty=f(d.uncertainty), complexity=f(d.complexity),
+            ratio=f(d.ratio), lambda_threshold=f(d.lambda_threshold), guard_frames_left=int(d.guard_frames_left),
+            entropy=f(d.entropy), il_solve_time_s=f(d.il_time_s), co_solve_time_s=f(d.co_time_s),
+            frame_stamp_ns=stamp, detail=d.detail), stamp)
+        if self.keep_decisions:
+            self.decisions.append((stamp, d))
+            del self.decisions[:-self.keep_decisions]
+
+    def _publish_path(self, stamp: int, path) -> None:
+        frame_id = f"{self._prefix}/odom" if self._prefix else "odom"
+        PS = msgs.T("geometry_msgs/msg/PoseStamped")
+        poses = [PS(header=msgs.header(stamp, frame_id), pose=msgs.pose(p[0], p[1], p[2])) for p in path]
+        self.p_path.publish(msgs.T("nav_msgs/msg/Path")(header=msgs.header(stamp, frame_id), poses=poses), stamp)
+
+    def _diagnostics(self, stamp: int) -> None:
+        values = {"frames": self.frames, "stale_inputs": self.stale_inputs, "invalid_boxes": self.estimator.invalid,
+                  "bad_task": self.bad_task, "no_task_frames": self.no_task_frames, "errors": self.errors,
+                  "malformed_odom": self.s_odom.malformed, "malformed_boxes": self.s_boxes.malformed}
+        level = 0 if not (self.errors or self.estimator.invalid or self.bad_task) else 1
+        self.p_diag.publish(msgs.diagnostic_array(stamp, [(level, f"{self.node.name}: inputs", "controller inputs",
+                                                           "icoil", values)]), stamp)

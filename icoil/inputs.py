@@ -1,0 +1,95 @@
+"""What a controller reads off the key space, turned into the controller cores' types.
+
+Boxes come as vision_msgs/Detection2DArray from either the twin's ground truth or perception;
+the controller does not care which (the topic is the only difference). vision_msgs has no
+velocity field, so velocities are estimated here from the track ids across frames.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+from keyspace import msgs
+from keyspace.ratelimit import RateLimitedLog
+
+from icoil.co.errors import InvalidBoxError
+from icoil.co.geometry import Box, LotBounds, Pose2D
+
+log = logging.getLogger(__name__)
+
+#: Classes that are not obstacles to avoid (the walls are handled as the lot bounds).
+IGNORED_CLASSES = frozenset({"wall"})
+
+
+@dataclass
+class _Track:
+    t_ns: int
+    x: float
+    y: float
+    vx: float = 0.0
+    vy: float = 0.0
+    box: Box | None = None
+
+
+class BoxVelocityEstimator:
+    """Boxes from a Detection2DArray, with constant-velocity estimates per track id.
+
+    A detection with NaN/inf or a non-positive size is rejected (counted in ``invalid``); when
+    its id was seen before, the last good box of that id, moved on at its velocity, stands in
+    for it, so a bad message never makes an obstacle vanish. ``alpha`` smooths velocities.
+    """
+
+    def __init__(self, alpha: float = 0.5, max_age_s: float = 1.0):
+        self.alpha, self.max_age_ns = alpha, int(max_age_s * 1e9)
+        self.tracks: dict[str, _Track] = {}
+        self.invalid = 0
+        self._warn = RateLimitedLog(log, 2.0)
+
+    def reset(self) -> None:
+        self.tracks.clear()
+
+    def update(self, msg) -> list[Box]:
+        t_ns = msgs.stamp_ns(msg.header)
+        out: list[Box] = []
+        for i, det in enumerate(msg.detections):
+            x, y, yaw, length, width, cls, score, oid = msgs.detection_box(det)
+            oid = oid or f"anon{i}"
+            if cls in IGNORED_CLASSES:
+                continue
+            tr = self.tracks.get(oid)
+            try:
+                box = Box(x=x, y=y, yaw=yaw, length_m=length, width_m=width, kind=cls or "obstacle", id=oid)
+            except InvalidBoxError as exc:
+                self.invalid += 1
+                self._warn.warning("invalid box %s rejected (%d so far): %s", oid, self.invalid, exc)
+                if tr is not None and tr.box is not None and t_ns - tr.t_ns <= self.max_age_ns:
+                    out.append(tr.box.at((t_ns - tr.t_ns) / 1e9))
+                continue
+            if tr is None or t_ns <= tr.t_ns or t_ns - tr.t_ns > self.max_age_ns:
+                tr = self.tracks[oid] = _Track(t_ns, x, y)
+            else:
+                dt = (t_ns - tr.t_ns) / 1e9
+                a = self.alpha
+                tr.vx = a * (x - tr.x) / dt + (1 - a) * tr.vx
+                tr.vy = a * (y - tr.y) / dt + (1 - a) * tr.vy
+                tr.t_ns, tr.x, tr.y = t_ns, x, y
+            box = Box(x=x, y=y, yaw=yaw, length_m=length, width_m=width, vx=tr.vx, vy=tr.vy,
+                      kind=box.kind, id=oid)
+            tr.box = box
+            out.append(box)
+        return out
+
+
+def parking_task(msg):
+    """icoil_msgs/ParkingTask -> icoil.co ParkingTask (goal pose, lot bounds)."""
+    from icoil.co.controller import ParkingTask
+
+    vals = (msg.goal.x, msg.goal.y, msg.goal.theta, msg.bounds_x_min, msg.bounds_x_max, msg.bounds_y_min,
+            msg.bounds_y_max)
+    if not all(math.isfinite(v) for v in vals):
+        raise ValueError("parking task with non-finite values")
+    return ParkingTask(goal=Pose2D(x=msg.goal.x, y=msg.goal.y, yaw=msg.goal.theta),
+                       lot=LotBounds(x_min=msg.bounds_x_min, x_max=msg.bounds_x_max,
+                                     y_min=msg.bounds_y_min, y_max=msg.bounds_y_max))

@@ -1,0 +1,110 @@
+"""The CO controller on the key space: parks the twin, survives bad boxes, sees only topics."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import pytest
+
+from keyspace import msgs, topics
+from keyspace.node import Node
+from icoil.co.node import COPolicy
+from icoil.controller_node import ControllerNode, ControllerNodeConfig
+from twin.config import TwinConfig
+from twin.node import TwinNode, TwinNodeConfig
+from twin.scenarios import make_scenario
+from twin.sim import TwinSim
+
+
+def test_co_node_parks_the_twin_in_lockstep(zenoh_config):
+    with Node("twin", "/twin", config=zenoh_config) as tn, Node("co", "/twin", config=zenoh_config) as cn, \
+            TwinSim(TwinConfig()) as sim:
+        ctl = ControllerNode(cn, COPolicy(), ControllerNodeConfig(namespace="/twin"))
+        worker = threading.Thread(target=ctl.run, daemon=True)
+        worker.start()
+        twin = TwinNode(sim, tn, TwinNodeConfig(lockstep=True, cameras=False, command_wait_s=5.0))
+        time.sleep(0.4)
+        try:
+            record = twin.run_episode(make_scenario("easy", 11))
+        finally:
+            ctl.stop()
+            worker.join(5)
+    assert record.outcome == "success", record
+    assert record.collisions == () and twin.missed_commands == 0
+    assert record.position_error_m < 0.05 and record.heading_error_deg < 10
+
+
+def _task():
+    P2 = msgs.T("geometry_msgs/msg/Pose2D")
+    return msgs.T("icoil_msgs/msg/ParkingTask")(
+        header=msgs.header(0, "odom"), goal=P2(x=0.25, y=-0.67, theta=math.pi / 2),
+        slot_center=P2(x=0.25, y=-0.425, theta=math.pi / 2), slot_width_m=0.5, slot_depth_m=0.75,
+        bounds_x_min=-2.5, bounds_x_max=2.5, bounds_y_min=-0.8, bounds_y_max=1.8)
+
+
+def _boxes(stamp, nan=False):
+    dets = [msgs.detection(stamp, "odom", -0.25, -0.42, math.pi / 2, 0.46, 0.29, "parked_car", 1.0, "1"),
+            msgs.detection(stamp, "odom", 0.75, -0.42, math.pi / 2, 0.46, 0.29, "parked_car", 1.0, "2")]
+    if nan:
+        dets.append(msgs.detection(stamp, "odom", float("nan"), 0.3, 0.0, 0.1, 0.1, "pedestrian", 1.0, "9"))
+    return msgs.detection_array(stamp, "odom", dets)
+
+
+def drive_frames(zenoh_config, boxes_flag: str, n: int = 6, nan_at: int | None = None):
+    """Feed n frames by hand; return the controller's commands and the node."""
+    box_topic = (topics.GT_DETECTIONS if boxes_flag == "ground-truth" else topics.DETECTIONS).resolve("/twin")
+    with Node("feeder", "/twin", config=zenoh_config) as fn, Node("co", "/twin", config=zenoh_config) as cn:
+        ctl = ControllerNode(cn, COPolicy(), ControllerNodeConfig(namespace="/twin", boxes=boxes_flag,
+                                                                   inputs_wait_s=1.0))
+        cmds = cn.create_subscription(topics.CONTROL_CMD.resolve("/twin"), topics.CONTROL_CMD.typename)
+        p_task = fn.create_publisher(topics.PARKING_TASK.resolve("/twin"), topics.PARKING_TASK.typename)
+        p_box = fn.create_publisher(box_topic, topics.GT_DETECTIONS.typename)
+        p_odom = fn.create_publisher(topics.ODOM.resolve("/twin"), topics.ODOM.typename)
+        worker = threading.Thread(target=ctl.run, daemon=True)
+        worker.start()
+        time.sleep(0.5)
+        p_task.publish(_task())
+        time.sleep(0.2)
+        out = []
+        for i in range(n):
+            stamp = (i + 1) * 50_000_000
+            p_box.publish(_boxes(stamp, nan=(i == nan_at)))
+            before = cmds.received
+            p_odom.publish(msgs.odometry(stamp, -1.2, 0.9, 0.0, 0.0, 0.0))
+            got = cmds.wait(5.0, after=before)
+            assert got is not None, f"no command for frame {i}"
+            out.append(got[0])
+        ctl.stop()
+        worker.join(5)
+        return out, ctl
+
+
+def test_nan_box_is_rejected_and_the_node_goes_on(zenoh_config):
+    cmds, ctl = drive_frames(zenoh_config, "ground-truth", n=4, nan_at=1)
+    assert ctl.estimator.invalid == 1 and ctl.errors == 0
+    assert all(msgs.stamp_ns(c.header) == (i + 1) * 50_000_000 for i, c in enumerate(cmds))
+    assert cmds[-1].throttle > 0  # still driving after the bad frame
+
+
+def test_box_source_only_picks_the_topic(zenoh_config):
+    a, _ = drive_frames(zenoh_config, "ground-truth", n=3)
+    b, _ = drive_frames(zenoh_config, "perception", n=3)
+    key = lambda c: (round(c.throttle, 3), round(c.steer, 3), round(c.brake, 3), c.reverse)  # noqa: E731
+    assert [key(c) for c in a] == [key(c) for c in b]
+
+
+def test_no_task_means_brake(zenoh_config):
+    with Node("feeder", "/twin", config=zenoh_config) as fn, Node("co", "/twin", config=zenoh_config) as cn:
+        ctl = ControllerNode(cn, COPolicy(), ControllerNodeConfig(namespace="/twin"))
+        cmds = cn.create_subscription(topics.CONTROL_CMD.resolve("/twin"), topics.CONTROL_CMD.typename)
+        p_odom = fn.create_publisher(topics.ODOM.resolve("/twin"), topics.ODOM.typename)
+        worker = threading.Thread(target=ctl.run, daemon=True)
+        worker.start()
+        time.sleep(0.4)
+        p_odom.publish(msgs.odometry(50_000_000, 0, 0, 0, 0, 0))
+        got = cmds.wait(5.0, after=0)
+        ctl.stop()
+        worker.join(5)
+    assert got is not None and got[0].brake == pytest.approx(1.0) and got[0].throttle == 0

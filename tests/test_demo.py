@@ -1,0 +1,31 @@
+"""The README's main job: `icoil demo` on a machine with nothing else running."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+from replay import open_recording
+
+from .conftest import free_port
+
+
+def test_icoil_demo_parks_and_writes_its_outputs(tmp_path):
+    out = tmp_path / "out"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"  # no router there: the demo starts its own
+    proc = subprocess.run([sys.executable, "-m", "keyspace.cli_main", "demo", "--out", str(out),
+                           "--connect", endpoint], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr[-3000:]
+    assert "started the embedded Zenoh router" in proc.stdout
+    assert "outcome: success" in proc.stdout
+    for name in ("demo.mcap", "trajectory.png", "modes.png", "summary.json", "episode.json"):
+        assert (out / name).stat().st_size > 0, name
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["outcome"] == "success" and summary["parking_time_s"] > 0
+    assert set(summary["mode_share"]) == {"il", "co"} and summary["co_hz"] > 0
+    assert summary["recording"]["drops"] == 0
+    topics = open_recording(out / "demo.mcap").topics()
+    for t in ("/twin/odom", "/twin/control/cmd", "/twin/camera/front/image_raw", "/twin/icoil/status",
+              "/twin/ground_truth/detections"):
+        assert t in topics and topics[t].count > 0, t
