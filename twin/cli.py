@@ -33,6 +33,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--segmentation", action="store_true", help="also publish segmentation masks")
     p.add_argument("--out", metavar="FILE.json", help="write the episode record (a list for --episodes > 1)")
     p.add_argument("--progress", action="store_true", help="show a progress bar of sim time")
+    p.add_argument("--plant", action="store_true",
+                   help="plant mode (HIL): the car obeys <ns>/plant/actuation from `icoil ecu --plant twin`, "
+                        "reports <ns>/plant/state, and leaves <ns>/odom to the bridge (real time only)")
     add_zenoh_args(p)
     add_log_args(p)
     return p
@@ -50,6 +53,9 @@ def main(argv: list[str] | None = None) -> int:
     from twin.sim import TwinSim
 
     setup_logging(args)
+    if args.plant and args.lockstep:
+        print("icoil twin: --plant runs in real time; drop --lockstep", file=sys.stderr)
+        return 2
     config = TwinConfig()
     if args.timeout:
         config = config.override("judge", timeout_s=args.timeout)
@@ -58,7 +64,11 @@ def main(argv: list[str] | None = None) -> int:
                               segmentation=args.segmentation)
     records = []
     with Node("twin", args.ns, config=session_config(args)) as node, TwinSim(config) as sim:
-        twin = TwinNode(sim, node, node_cfg)
+        if args.plant:
+            from twin.plant import PlantTwinNode
+            twin = PlantTwinNode(sim, node, node_cfg)
+        else:
+            twin = TwinNode(sim, node, node_cfg)
         import signal
         signal.signal(signal.SIGTERM, lambda *_: setattr(twin, "stop_requested", True))
         for seed in range(args.seed, args.seed + args.episodes):

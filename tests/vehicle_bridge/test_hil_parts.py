@@ -1,0 +1,36 @@
+"""Pieces of `icoil hil` that run without a VM: the guest script, the commands, the scaled
+safety configs, and the launcher's refusal to run without a set-up."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from vehicle_bridge import hil
+from vehicle_bridge.cli import scaled_bridge_config, scaled_ecu_config
+from vehicle_bridge.errors import ConfigError
+
+
+def test_guest_script_runs_only_the_can_endpoints_on_vcan0(tmp_path):
+    text = hil.guest_script(tmp_path, 100.0, 3.0)
+    assert "ip link add dev vcan0 type vcan" in text and "modprobe virtio_net" in text
+    assert text.count("--channel vcan0") == 2 and "--plant twin" in text and "--auto-enable" in text
+    assert "--timeout-scale 3.0" in text and f"{tmp_path}/stop" in text
+    assert "cli_main twin" not in text and "cli_main drive" not in text  # the twin and the controller stay on the host
+
+
+def test_timeout_scale_multiplies_every_timeout_and_refuses_below_one():
+    b, e = scaled_bridge_config(3.0), scaled_ecu_config(3.0)
+    assert b.gate.cmd_timeout_s == pytest.approx(0.24) and b.rx.timeout_min_s == pytest.approx(0.3)
+    assert e.safety.cmd_timeout_s == pytest.approx(0.3) and e.safety.heartbeat_timeout_s == pytest.approx(0.75)
+    assert scaled_bridge_config(1.0).gate.cmd_timeout_s == pytest.approx(0.08)
+    with pytest.raises(ConfigError):
+        scaled_bridge_config(0.5)
+
+
+def test_hil_without_a_set_up_says_so(tmp_path, capsys):
+    if hil.vcan_on_host():
+        pytest.skip("this kernel has vcan: the VM path is not needed")
+    rc = hil.main(["--where", "vm", "--cache", str(tmp_path / "empty"), "--logs", str(tmp_path / "logs")])
+    assert rc == 2 and "setup" in capsys.readouterr().err

@@ -1,0 +1,312 @@
+"""``icoil hil``: one parking episode over real SocketCAN vcan, end to end.
+
+controller -> Zenoh -> bridge -> vcan0 -> ECU -> plant/actuation -> twin -> plant/state -> ECU
+-> vcan0 -> bridge -> odom -> controller. On the host: a router, the twin in plant mode under
+``/car`` and the controller (``icoil drive --mode co --ns /car --boxes ground-truth``: the sim
+command but the namespace). The bridge and the ECU run on vcan0: directly where the kernel has
+vcan, otherwise inside a virtme-ng VM (qemu, software emulation) whose router the host's router
+reaches through a qemu port forward on 127.0.0.1 (docs/hil.md). Exit 0 on a successful park;
+``--out`` gets the twin's episode record, with a ``hil`` entry added (where, timings, the
+bridge's and the ECU's last diagnostics).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import shlex
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+REPO = Path(__file__).resolve().parents[1]
+NS = "/car"
+GUEST_ZENOH_PORT = 7447
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def vcan_on_host(channel: str = "vcan0") -> bool:
+    """True when ``channel`` exists or can be created here (kernel with vcan, root)."""
+    if subprocess.run(["ip", "link", "show", channel], capture_output=True).returncode == 0:
+        return True
+    subprocess.run(["modprobe", "vcan"], capture_output=True)
+    ok = subprocess.run(["ip", "link", "add", "dev", channel, "type", "vcan"], capture_output=True).returncode == 0
+    if ok:
+        subprocess.run(["ip", "link", "set", "up", channel], capture_output=True)
+    return ok
+
+
+def icoil(*args: str) -> list[str]:
+    return [sys.executable, "-m", "keyspace.cli_main", *args]
+
+
+def can_endpoint_commands(connect: str, ready_dir: Path, extra: tuple[str, ...] = (),
+                          odom_rate_hz: float = 50.0) -> dict[str, list[str]]:
+    """The bridge and the ECU on socketcan vcan0, as the host or the guest runs them."""
+    z = ["--connect", connect, *extra]
+    return {
+        "ecu": icoil("ecu", "--interface", "socketcan", "--channel", "vcan0", "--plant", "twin", "--ns", NS,
+                     "--ready-file", str(ready_dir / "ecu.ready"), *z),
+        "bridge": icoil("bridge", "--interface", "socketcan", "--channel", "vcan0", "--ns", NS, "--auto-enable",
+                        "--odom-rate", str(odom_rate_hz), "--ready-file", str(ready_dir / "bridge.ready"), *z),
+    }
+
+
+def guest_script(rw: Path, max_s: float, scale: float = 1.0) -> str:
+    """The VM's /init work: vcan0, the network, a router, the ECU and the bridge, until
+    ``rw/stop`` appears (the guest's stdout does not reach the host: logs go to ``rw``)."""
+    cmds = can_endpoint_commands(f"tcp/127.0.0.1:{GUEST_ZENOH_PORT}", rw,
+                                 ("--zenoh-mode", "client", "--timeout-scale", str(scale)), odom_rate_hz=20.0)
+    q = shlex.join
+    return f"""#!/bin/sh
+exec > {rw}/guest.log 2>&1
+set -x
+date +%s.%N > {rw}/boot.time
+modprobe vcan && ip link add dev vcan0 type vcan && ip link set up vcan0 || echo VCAN_FAILED
+modprobe virtio_net; ip link set lo up; ip addr add 10.0.2.15/24 dev eth0; ip link set eth0 up
+cd {REPO}
+set +x
+{q(icoil("router", "--listen", f"tcp/0.0.0.0:{GUEST_ZENOH_PORT}"))} > {rw}/router.log 2>&1 &
+n=0
+while ! grep -q listening {rw}/router.log && [ $n -lt 1200 ]; do sleep 0.1; n=$((n+1)); done
+date +%s.%N > {rw}/router.time
+{q(cmds["ecu"])} > {rw}/ecu.log 2>&1 &
+ECU=$!
+{q(cmds["bridge"])} > {rw}/bridge.log 2>&1 &
+BRIDGE=$!
+n=0
+while [ ! -e {rw}/stop ] && [ $n -lt {int(max_s * 10)} ]; do sleep 0.1; n=$((n+1)); done
+kill -TERM $BRIDGE; wait $BRIDGE; echo "bridge rc=$?"
+kill -TERM $ECU; wait $ECU; echo "ecu rc=$?"
+ip -s link show vcan0
+echo done > {rw}/guest.done
+"""
+
+
+def find_kernel(cache: Path) -> Path | None:
+    marker = cache / "kernel.path"
+    if marker.is_file() and Path(marker.read_text().strip()).is_file():
+        return Path(marker.read_text().strip())
+    found = sorted(cache.glob("kernel/boot/vmlinuz-*"))
+    return found[-1] if found else None
+
+
+def run_setup(cache: Path) -> int:
+    return subprocess.call(["bash", str(REPO / "tools" / "hil_setup.sh"), str(cache)],
+                           env=dict(os.environ, PYTHON=sys.executable))
+
+
+def _wait_files(paths: list[Path], timeout_s: float, alive) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if all(p.exists() for p in paths):
+            return True
+        if not alive():
+            return False
+        time.sleep(0.2)
+    return False
+
+
+def _stop(proc: subprocess.Popen | None, timeout_s: float = 10.0) -> None:
+    if proc is None or proc.poll() is not None:
+        return
+    proc.terminate()
+    try:
+        proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(5)
+
+
+def _last_line(path: Path, prefix: str) -> str:
+    if not path.is_file():
+        return ""
+    lines = [ln for ln in path.read_text(errors="replace").splitlines() if ln.startswith(prefix)]
+    return lines[-1][len(prefix):].strip() if lines else ""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="icoil hil", description=__doc__.split("\n\n")[0])
+    p.add_argument("--level", default="easy", choices=("easy", "normal", "hard"))
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", metavar="FILE.json", help="write the episode record here")
+    p.add_argument("--setup", action="store_true", help="install/fetch what the VM needs into --cache, then run")
+    p.add_argument("--setup-only", action="store_true", help="only the set-up")
+    p.add_argument("--cache", default=str(REPO / ".hil"), help="set-up cache folder (default .hil/)")
+    p.add_argument("--where", default="auto", choices=("auto", "host", "vm"),
+                   help="where vcan0 lives: the host's kernel, a VM, or auto (host when it has vcan)")
+    p.add_argument("--timeout", type=float, default=60.0, metavar="S", help="episode timeout, sim s (default 60)")
+    p.add_argument("--boot-timeout", type=float, default=300.0, metavar="S",
+                   help="wall seconds to wait for the bridge and the ECU to come up")
+    p.add_argument("--vm-cpus", type=int, default=1, help="guest CPUs (default 1: the host needs the rest)")
+    p.add_argument("--vm-timeout-scale", type=float, default=3.0, metavar="K",
+                   help="safety timeouts x K for the bridge and the ECU in the emulated VM (default 3)")
+    p.add_argument("--kvm", action="store_true", help="let qemu use KVM (default: software emulation)")
+    p.add_argument("--logs", metavar="DIR", help="keep every process's log here (default: a folder in --cache)")
+    p.add_argument("-v", "--verbose", action="count", default=0)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run one HIL parking episode over vcan (see the module docstring)."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    cache = Path(args.cache).resolve()
+    if args.setup or args.setup_only:
+        rc = run_setup(cache)
+        if rc or args.setup_only:
+            return rc
+    where = args.where
+    if where == "auto":
+        where = "host" if vcan_on_host() else "vm"
+    elif where == "host" and not vcan_on_host():
+        print("icoil hil: this kernel has no vcan (try --where vm)", file=sys.stderr)
+        return 2
+    run_dir = Path(args.logs).resolve() if args.logs else cache / f"run-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    for stale in ("stop", "ecu.ready", "bridge.ready", "guest.done"):
+        (run_dir / stale).unlink(missing_ok=True)
+    port = free_port()
+    router_ep = f"tcp/127.0.0.1:{port}"
+    procs: dict[str, subprocess.Popen] = {}
+    logs = {}
+
+    def start(name: str, cmd: list[str], **kw) -> subprocess.Popen:
+        logs[name] = open(run_dir / f"{name}.log", "w")
+        log.info("start %s: %s", name, shlex.join(cmd))
+        procs[name] = subprocess.Popen(cmd, cwd=REPO, stdout=logs[name], stderr=subprocess.STDOUT, **kw)
+        return procs[name]
+
+    t0 = time.monotonic()
+    timings: dict[str, float] = {}
+    out = Path(args.out).resolve() if args.out else run_dir / "episode.json"
+    out.unlink(missing_ok=True)
+    rc = 1
+    try:
+        if where == "vm":
+            kernel = find_kernel(cache)
+            vng = shutil.which("vng", path=f"{Path(sys.executable).parent}:{os.environ.get('PATH', '')}")
+            if kernel is None or vng is None:
+                print(f"icoil hil: no VM set-up in {cache} (run `icoil hil --setup-only`)", file=sys.stderr)
+                return 2
+            guest_port = free_port()
+            conf = run_dir / "router.json5"
+            conf.write_text(json.dumps({
+                "mode": "router", "listen": {"endpoints": [router_ep]},
+                "connect": {"endpoints": [f"tcp/127.0.0.1:{guest_port}"]},
+                "scouting": {"multicast": {"enabled": False}},
+                "timestamping": {"enabled": {"router": True, "peer": True, "client": True}}}))
+            start("router", icoil("router", "--zenoh-config", str(conf)))
+            script = run_dir / "guest.sh"
+            script.write_text(guest_script(run_dir, args.boot_timeout + args.timeout + 120, args.vm_timeout_scale))
+            script.chmod(0o755)
+            qemu = (f"-netdev user,id=n1,restrict=on,hostfwd=tcp:127.0.0.1:{guest_port}-:{GUEST_ZENOH_PORT} "
+                    "-device virtio-net-pci,netdev=n1")
+            cmd = [vng, "--run", str(kernel), "--rwdir", str(run_dir), "--memory", "1G", "--cpus", str(args.vm_cpus),
+                   f"--qemu-opts={qemu}", "--exec", f"sh {script}"]
+            if not args.kvm:
+                cmd.insert(3, "--disable-kvm")
+            start("vm", cmd, env=dict(os.environ, PATH=f"{Path(sys.executable).parent}:{os.environ.get('PATH', '')}"),
+                  stdin=subprocess.DEVNULL)
+        else:
+            start("router", icoil("router", "--listen", router_ep))
+            for name, cmd in can_endpoint_commands(router_ep, run_dir).items():
+                start(name, cmd)
+        endpoints = [procs[n] for n in procs if n in ("vm", "ecu", "bridge")]
+        if not _wait_files([run_dir / "ecu.ready", run_dir / "bridge.ready"], args.boot_timeout,
+                           lambda: all(p.poll() is None for p in endpoints)):
+            print(f"icoil hil: the bridge/ECU did not come up ({where}); logs in {run_dir}", file=sys.stderr)
+            return 1
+        timings["can_endpoints_up_s"] = round(time.monotonic() - t0, 1)
+        if not _wait_for_odom(router_ep, args.boot_timeout):
+            print(f"icoil hil: no {NS}/odom from the bridge reached the host; logs in {run_dir}", file=sys.stderr)
+            return 1
+        timings["odom_on_host_s"] = round(time.monotonic() - t0, 1)
+        z = ["--connect", router_ep]
+        start("controller", icoil("drive", "--mode", "co", "--ns", NS, "--boxes", "ground-truth", *z))
+        if not _wait_for_node(router_ep, f"{NS}/icoil_co", 120):
+            print(f"icoil hil: the controller did not come up; logs in {run_dir}", file=sys.stderr)
+            return 1
+        t_ep = time.monotonic()
+        twin = start("twin", icoil("twin", "--plant", "--ns", NS, "--level", args.level, "--seed", str(args.seed),
+                                   "--no-cameras", "--timeout", str(args.timeout), "--out", str(out), *z))
+        try:
+            twin_rc = twin.wait(args.timeout * 2 + 60)
+        except subprocess.TimeoutExpired:
+            print("icoil hil: the twin did not finish in time", file=sys.stderr)
+            return 1
+        timings["episode_wall_s"] = round(time.monotonic() - t_ep, 1)
+        rc = 0 if twin_rc == 0 else 1
+    finally:
+        _stop(procs.get("controller"))
+        (run_dir / "stop").write_text("stop\n")
+        for name in ("bridge", "ecu"):
+            _stop(procs.get(name))
+        if "vm" in procs:
+            try:
+                procs["vm"].wait(120)
+            except subprocess.TimeoutExpired:
+                _stop(procs["vm"])
+        _stop(procs.get("twin"))
+        _stop(procs.get("router"))
+        for f in logs.values():
+            f.close()
+        timings["total_s"] = round(time.monotonic() - t0, 1)
+    return _report(out, args, where, run_dir, timings, rc)
+
+
+def _report(out: Path, args, where: str, run_dir: Path, timings: dict, rc: int) -> int:
+    if not out.is_file():
+        print(f"icoil hil: no episode record; logs in {run_dir}", file=sys.stderr)
+        return 1
+    record = json.loads(out.read_text())
+    record["hil"] = {"where": where, "timings": timings, "logs": str(run_dir),
+                     "bridge_diagnostics": _last_line(run_dir / "bridge.log", "icoil bridge:")}
+    out.write_text(json.dumps(record, indent=2))
+    pt = record.get("parking_time_s")
+    print(f"hil {where} {args.level} seed {args.seed}: {record['outcome']} parking time "
+          f"{pt if pt is None else round(pt, 1)} s; timings {timings}", flush=True)
+    return 0 if rc == 0 and record.get("outcome") == "success" else 1
+
+
+def _session(router_ep: str):
+    from keyspace.node import Node
+    from keyspace.session import SessionConfig
+
+    return Node("hil_launcher", NS, config=SessionConfig(connect=(router_ep,)))
+
+
+def _wait_for_odom(router_ep: str, timeout_s: float) -> bool:
+    from keyspace import topics
+
+    with _session(router_ep) as node:
+        sub = node.create_subscription(topics.ODOM.resolve(NS), topics.ODOM.typename)
+        return sub.wait(timeout_s, after=0) is not None
+
+
+def _wait_for_node(router_ep: str, fqn: str, timeout_s: float) -> bool:
+    from keyspace.graph import GraphView
+
+    with _session(router_ep) as node:
+        graph = GraphView(node.session)
+        try:
+            return graph.wait_for(lambda g: fqn in g.nodes(), timeout_s)
+        finally:
+            graph.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
