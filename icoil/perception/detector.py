@@ -14,6 +14,7 @@ Method (docs/perception.md):
    the contact points; along each box axis the centre sits half a size behind the face the
    camera sees (contact points), or midway between the side limits when the camera looks along
    that face. Pedestrians: a circle of the known radius fitted to the contact points.
+5. Each fit is refined against the class masks by silhouette matching (refine.py).
 Pure core: images and the ego pose in, detections out.
 """
 
@@ -31,6 +32,7 @@ from .bev import EgoBox, self_mask
 from .calibration import CameraCalibration, Pose2D, RigCalibration, ground_points, project_points
 from .colours import ColourRules, classify
 from .errors import ImageError
+from .refine import RefineConfig, SilhouetteRefiner
 
 __all__ = ["ObjectPrior", "DetectorConfig", "Detection", "ObstacleDetector", "PARKED_CAR", "PEDESTRIAN"]
 
@@ -62,9 +64,11 @@ class DetectorConfig:
     max_range_m: float = 3.5  # points farther from base_link are dropped
     cell_m: float = 0.025  # clustering grid
     gap_m: float = 0.10  # contact points closer than this join one cluster
-    min_points: int = 4
+    min_points: int = 4  # contact points a cluster needs (8 halves the hard FPs but costs normal recall)
     top_margin_m: float = 0.02  # top points are used only when the camera is this much above the top
     edge_angle_deg: float = 60.0  # silhouette normals within this of the world's down (up) are contact (top) edges
+    min_blob_px: int = 6  # colour blobs smaller than this (image noise) are dropped
+    refine: RefineConfig = field(default_factory=RefineConfig)  # silhouette refinement (refine.py)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -121,12 +125,18 @@ class ObstacleDetector:
         self._grid_n = n
         k = 2 * int(math.ceil(cfg.gap_m / cfg.cell_m / 2)) + 1
         self._kernel = np.ones((k, k), np.uint8)
+        self._refiner = SilhouetteRefiner(calibration.cameras, cfg.refine)
+        self._masks: dict[str, list] = {}  # per class, per camera: (mask, care) of the last frame
+        self._labels: dict[str, list] = {}
 
     # -- stage 1-2: silhouette points ------------------------------------------------------
     def silhouette_points(self, images: Mapping[str, np.ndarray]) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Per class: (points N x 2 in base_link, is_contact N bool, camera index N int)."""
         cfg = self.config
         acc: dict[str, list] = {c: [[], [], []] for c in self.priors}
+        nc = len(self._tables)
+        self._masks = {c: [(None, None)] * nc for c in self.priors}
+        self._labels = {c: [None] * nc for c in self.priors}
         for ci, t in enumerate(self._tables):
             img = images.get(t.cam.name)
             if img is None:
@@ -139,9 +149,21 @@ class ObstacleDetector:
             red &= ~t.self_mask
             yellow &= ~t.self_mask
             blocked = red | yellow | t.self_mask  # a neighbour here hides the object's true edge
-            for cls, mask in ((PARKED_CAR, red), (PEDESTRIAN, yellow)):
+            for cls, mask, other in ((PARKED_CAR, red, yellow), (PEDESTRIAN, yellow, red)):
                 if not mask.any():
                     continue
+                nl, labels, stats, _ = cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=8)
+                small = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] < cfg.min_blob_px)
+                if len(small) and cfg.min_blob_px > 1:
+                    small = small[small > 0]
+                    drop = np.isin(labels, small)
+                    mask = mask & ~drop
+                    labels[drop] = 0
+                    if not mask.any():
+                        continue
+                if cfg.refine.enabled:
+                    self._masks[cls][ci] = (mask, ~(t.self_mask | other))
+                    self._labels[cls][ci] = labels
                 prior = self.priors[cls]
                 m8 = mask.view(np.uint8)
                 inner = cv2.erode(m8, _CROSS, borderType=cv2.BORDER_CONSTANT, borderValue=0)
@@ -222,12 +244,15 @@ class ObstacleDetector:
                     d = np.min(np.linalg.norm(tp[:, None, :] - cp[idx][None, :, :], axis=2), axis=1)
                     take = (d < best) & (d <= prior.length_m)
                     best[take], owner[take] = d[take], gi
+            tk = cams[~contact]
             fits = []
             for gi, idx in enumerate(groups):
                 eye = origins[np.bincount(ck[idx]).argmax()]
                 tops = tp[owner == gi]
                 fit = _fit_circle(cp[idx], eye, prior) if prior.round else _fit_box(cp[idx], tops, eye, prior)
                 if fit is not None:
+                    counts = np.bincount(np.concatenate([ck[idx], tk[owner == gi]]), minlength=len(origins))
+                    fit = self._refined(cls, prior, fit, [int(c) for c in np.flatnonzero(counts >= self.config.refine.min_points)])
                     fits.append((len(idx) + len(tops), fit))
             fits.sort(key=lambda f: -f[0])
             kept: list[tuple[int, tuple]] = []
@@ -243,6 +268,25 @@ class ObstacleDetector:
                                      yaw_rad=_wrap(byaw + ego.yaw), base_x_m=float(bx), base_y_m=float(by),
                                      base_yaw_rad=float(byaw), length_m=length, width_m=width, n_points=int(n)))
         return out
+
+
+    def _refined(self, cls: str, prior: ObjectPrior, fit: tuple, cams: list[int]) -> tuple:
+        """The fit after silhouette refinement (refine.py), when enabled and in range."""
+        rc = self.config.refine
+        bx, by, byaw, length, width = fit
+        ego = self.config.ego
+        r = math.hypot(bx - (ego.x_min_m + ego.x_max_m) / 2, by)
+        if not rc.enabled or cls not in rc.classes or not cams or not (rc.min_range_m <= r <= rc.max_range_m):
+            return fit
+        out = self._refiner.refine((bx, by, byaw), (length, width, prior.height_m), prior.round, cams,
+                                   self._masks[cls], self._labels[cls])
+        if out is None:
+            return fit
+        (x, y, yaw), _ = out
+        if math.hypot(x - bx, y - by) > prior.length_m:  # ran off: keep the fit
+            return fit
+        yaw = (yaw + math.pi / 2) % math.pi - math.pi / 2
+        return x, y, (0.0 if prior.round else yaw), length, width
 
 
 _ANGLES = np.radians(np.arange(0.0, 90.0, 1.0))

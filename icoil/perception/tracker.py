@@ -1,6 +1,16 @@
 """Multi-object tracking of detections in the odom frame: nearest-neighbour association per
-class within a gate, stable integer ids, and a constant-velocity Kalman filter per track
-(state x, y, vx, vy in m and m/s). Box yaw (mod pi) and sizes are smoothed exponentially.
+class within a gate, stable integer ids.
+
+- Moving classes (pedestrians): a constant-velocity Kalman filter per track (state x, y, vx,
+  vy in m and m/s), measurement sigma growing with the detection's range (depth error grows
+  ~ range^2 at this camera resolution).
+- Static classes (parked cars, ``TrackerConfig.static_classes``): the odom position of a
+  parked car does not move, so every detection is fused into a weighted running mean
+  (weight 1 / sigma(range)^2, slow forgetting); as the ego moves, the pixel quantisation of
+  each view changes and the mean converges below one view's error. The heading (mod pi) is
+  the best-supported orientation: a weighted histogram of the detections' headings (5 deg
+  bins, same weights), its mode refined by the circular mean of the neighbouring bins.
+  Velocity is reported 0.
 Pure core: ``update(now_ns, detections)`` with the frame's stamp; no clocks of its own."""
 
 from __future__ import annotations
@@ -27,7 +37,13 @@ class TrackerConfig:
     measurement_noise_m: float = 0.03
     max_coast_frames: int = 5  # frames a track survives without a detection (reported while coasting)
     min_hits: int = 1  # detections before a track is reported
-    yaw_gain: float = 0.3  # exponential smoothing of the box heading
+    yaw_gain: float = 0.3  # exponential smoothing of the box heading (moving classes)
+    static_classes: tuple[str, ...] = ("parked_car",)
+    static_forget: float = 0.985  # per update, on a static track's accumulated weights
+    sigma0_m: float = 0.01  # measurement sigma = sigma0 + sigma_r2 * range^2 (range from the footprint centre)
+    sigma_r2_m: float = 0.02
+    ego_centre_x_m: float = 0.18  # base_link x of the footprint centre (range origin)
+    yaw_bins: int = 36  # heading histogram over [0, pi)
 
     def __post_init__(self) -> None:
         if self.gate_m <= 0 or self.measurement_noise_m <= 0 or self.accel_noise_mps2 < 0 or self.max_coast_frames < 0:
@@ -66,7 +82,10 @@ class _State:
     hits: int = 1
     misses: int = 0
     stamp_ns: int = 0
-    round: bool = field(default=False)
+    static: bool = False
+    wsum: float = 0.0  # static: accumulated weight and weighted position sums
+    wxy: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    yaw_hist: np.ndarray | None = None  # static: complex per bin, sum of w e^{2 i yaw}
 
 
 class Tracker:
@@ -89,8 +108,9 @@ class Tracker:
         G = np.array([[dt * dt / 2, 0], [0, dt * dt / 2], [dt, 0], [0, dt]])
         Q = G @ G.T * q
         for t in self._tracks:
-            t.x = F @ t.x
-            t.P = F @ t.P @ F.T + Q
+            if not t.static:
+                t.x = F @ t.x
+                t.P = F @ t.P @ F.T + Q
 
     def update(self, now_ns: int, detections: Sequence[Detection]) -> list[Track]:
         """Associate ``detections`` (odom frame) at ``now_ns``; returns the reported tracks."""
@@ -112,20 +132,29 @@ class Tracker:
                     pairs.append((dist, ti, di))
         pairs.sort()
         used_t, used_d = set(), set()
-        R = np.eye(2) * cfg.measurement_noise_m ** 2
         H = np.zeros((2, 4))
         H[0, 0] = H[1, 1] = 1.0
+        for t in self._tracks:
+            if t.static:
+                t.wsum *= cfg.static_forget
+                t.wxy *= cfg.static_forget
+                t.yaw_hist *= cfg.static_forget
         for _, ti, di in pairs:
             if ti in used_t or di in used_d:
                 continue
             used_t.add(ti)
             used_d.add(di)
             t, d = self._tracks[ti], detections[di]
-            S = H @ t.P @ H.T + R
-            K = t.P @ H.T @ np.linalg.inv(S)
-            t.x = t.x + K @ (np.array([d.x_m, d.y_m]) - H @ t.x)
-            t.P = (np.eye(4) - K @ H) @ t.P
-            t.yaw2 = (1 - cfg.yaw_gain) * t.yaw2 + cfg.yaw_gain * np.exp(2j * d.yaw_rad)
+            sigma = self._sigma(d)
+            if t.static:
+                self._fuse_static(t, d, sigma)
+            else:
+                R = np.eye(2) * sigma ** 2
+                S = H @ t.P @ H.T + R
+                K = t.P @ H.T @ np.linalg.inv(S)
+                t.x = t.x + K @ (np.array([d.x_m, d.y_m]) - H @ t.x)
+                t.P = (np.eye(4) - K @ H) @ t.P
+                t.yaw2 = (1 - cfg.yaw_gain) * t.yaw2 + cfg.yaw_gain * np.exp(2j * d.yaw_rad)
             t.length_m, t.width_m = d.length_m, d.width_m
             t.score = 0.7 * t.score + 0.3 * d.score
             t.hits += 1
@@ -138,11 +167,37 @@ class Tracker:
         for di, d in enumerate(detections):
             if di in used_d:
                 continue
-            P = np.diag([cfg.measurement_noise_m ** 2] * 2 + [0.3 ** 2] * 2)
-            self._tracks.append(_State(self._next_id, d.class_id, np.array([d.x_m, d.y_m, 0.0, 0.0]), P,
-                                       complex(np.exp(2j * d.yaw_rad)), d.length_m, d.width_m, d.score, stamp_ns=now_ns))
+            sigma = self._sigma(d)
+            P = np.diag([sigma ** 2] * 2 + [0.3 ** 2] * 2)
+            t = _State(self._next_id, d.class_id, np.array([d.x_m, d.y_m, 0.0, 0.0]), P,
+                       complex(np.exp(2j * d.yaw_rad)), d.length_m, d.width_m, d.score, stamp_ns=now_ns,
+                       static=d.class_id in cfg.static_classes)
+            if t.static:
+                t.yaw_hist = np.zeros(cfg.yaw_bins, complex)
+                self._fuse_static(t, d, sigma)
+            self._tracks.append(t)
             self._next_id += 1
         return self.tracks()
+
+    def _sigma(self, d: Detection) -> float:
+        """Measurement sigma (m) of a detection from its range to the ego footprint centre."""
+        cfg = self.config
+        r2 = (d.base_x_m - cfg.ego_centre_x_m) ** 2 + d.base_y_m ** 2
+        return cfg.sigma0_m + cfg.sigma_r2_m * r2
+
+    def _fuse_static(self, t: _State, d: Detection, sigma: float) -> None:
+        """Weighted running mean of a static track's position; heading from the histogram mode."""
+        w = 1.0 / sigma ** 2
+        t.wsum += w
+        t.wxy += w * np.array([d.x_m, d.y_m])
+        t.x = np.array([t.wxy[0] / t.wsum, t.wxy[1] / t.wsum, 0.0, 0.0])
+        nb = len(t.yaw_hist)
+        z = np.exp(2j * d.yaw_rad)
+        b = int((math.atan2(z.imag, z.real) % (2 * math.pi)) / (2 * math.pi) * nb) % nb
+        t.yaw_hist[b] += w * z
+        mag = np.abs(t.yaw_hist)
+        m = int(np.argmax(mag + 0.5 * (np.roll(mag, 1) + np.roll(mag, -1))))
+        t.yaw2 = complex(t.yaw_hist[m] + t.yaw_hist[(m - 1) % nb] + t.yaw_hist[(m + 1) % nb])
 
     def tracks(self) -> list[Track]:
         """The tracks with at least ``min_hits`` detections, newest state."""

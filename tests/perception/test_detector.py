@@ -125,3 +125,27 @@ def test_tracker_core_coasts_and_resets():
     assert out == []
     tr.update(10 * dt, [d(0, 0)])  # time went back: reset, new ids
     assert [t.track_id for t in tr.tracks()] == [3]
+
+
+def test_silhouette_refinement_recovers_a_far_parked_car_pose(sim):
+    """Twin frames: started 6 cm and 12 deg off, the refiner returns near the true pose of a
+    parked car 1-2.4 m away (the case the contact-point fit gets wrong)."""
+    from icoil.perception.detector import PARKED_CAR
+    checked = 0
+    for fr, pose, gt, counts in drive_frames(sim, "easy", 0, 30, every=10):
+        det = ObstacleDetector(rig_of(fr))
+        det.detect({n: f.rgb for n, f in fr.items()}, pose)
+        for g in gt:
+            lx, ly = pose.to_local(np.array([[g.x_m, g.y_m]]))[0]
+            if g.kind != PARKED_CAR or not 1.0 <= math.hypot(lx - 0.18, ly) <= 2.4 or counts.get(g.object_id, 0) < 40:
+                continue
+            lyaw = g.yaw_rad - pose.yaw
+            out = det._refiner.refine((lx + 0.04, ly - 0.045, lyaw + math.radians(12)), (0.46, 0.29, 0.12), False,
+                                      [0, 1, 2, 3], det._masks[PARKED_CAR], det._labels[PARKED_CAR])
+            if out is None:
+                continue
+            (x, y, yaw), _ = out
+            assert math.hypot(x - lx, y - ly) < 0.05, (x, y, lx, ly)
+            assert abs(((yaw - lyaw) + math.pi / 2) % math.pi - math.pi / 2) < math.radians(10)
+            checked += 1
+    assert checked >= 2
