@@ -161,6 +161,7 @@ class ScenarioConfig:
     pedestrian_start_clearance_m: float = 0.45
     pedestrian_yield_to_ego: bool = True
     pedestrian_yield_clearance_m: float = 0.05
+    pedestrian_turn_back_s: float = 1.0  # blocked this long by the car, a pedestrian turns back; 0 = never
     pedestrian_rgba: RGBA = (0.95, 0.80, 0.10, 1.0)
 
 

@@ -77,6 +77,7 @@ class PedestrianWalker:
         self.loop_m = 2.0 * spec.path_length_m
         self.s_m = spec.start_s_m % self.loop_m if self.loop_m > 0 else 0.0
         self.moving = True
+        self.blocked_s = 0.0
 
     def pose_at(self, s_m: float) -> tuple[float, float, float, float]:
         """(x, y, vx, vy) at loop position s (velocity at the nominal speed)."""
@@ -97,10 +98,19 @@ class PedestrianWalker:
         x, y, _, _ = self.pose_at(self.s_m + self.spec.speed_mps * dt_s)
         return x, y
 
-    def advance(self, dt_s: float, blocked: bool = False) -> None:
-        """Walk for dt_s unless ``blocked`` (then stand still)."""
+    def advance(self, dt_s: float, blocked: bool = False, turn_back_after_s: float = 0.0) -> None:
+        """Walk for dt_s unless ``blocked`` (then stand still). Blocked for longer than
+        ``turn_back_after_s`` (> 0), the pedestrian turns round and walks back the way it came,
+        as people do when a car waits for them: otherwise the two would wait for each other."""
         self.moving = not blocked
-        if not blocked and self.loop_m > 0:
+        if blocked:
+            self.blocked_s = getattr(self, "blocked_s", 0.0) + dt_s
+            if turn_back_after_s > 0 and self.blocked_s >= turn_back_after_s and self.loop_m > 0:
+                self.s_m = (self.loop_m - self.s_m) % self.loop_m  # same place, opposite heading
+                self.blocked_s = 0.0
+            return
+        self.blocked_s = 0.0
+        if self.loop_m > 0:
             self.s_m = (self.s_m + self.spec.speed_mps * dt_s) % self.loop_m
 
 

@@ -232,11 +232,13 @@ class TwinSim:
         for body, w in self._walkers:
             blocked = False
             if sc.pedestrian_yield_to_ego:
+                fp = (pos[0], pos[1], yaw, veh.footprint_x_min_m, veh.footprint_x_max_m, veh.footprint_half_width_m)
                 nx, ny = w.next_position(dt)
-                d = point_box_distance(nx, ny, pos[0], pos[1], yaw, veh.footprint_x_min_m, veh.footprint_x_max_m,
-                                       veh.footprint_half_width_m)
-                blocked = d - w.spec.radius_m < sc.pedestrian_yield_clearance_m
-            w.advance(dt, blocked)
+                cx, cy, _, _ = w.current()
+                d_next, d_now = point_box_distance(nx, ny, *fp), point_box_distance(cx, cy, *fp)
+                # a pedestrian stops rather than step toward the car; stepping away is always fine
+                blocked = d_next - w.spec.radius_m < sc.pedestrian_yield_clearance_m and d_next < d_now
+            w.advance(dt, blocked, sc.pedestrian_turn_back_s)
             x, y, _, _ = w.current()
             pb.resetBasePositionAndOrientation(body, (x, y, w.spec.height_m / 2), (0, 0, 0, 1), physicsClientId=self._cid)
 

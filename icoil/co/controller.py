@@ -47,6 +47,9 @@ class COConfig:
     goal_yaw_tol_rad: float = 0.08
     replan_period_ns: int = 1_000_000_000
     max_failures_before_replan: int = 10
+    # stopped short of the goal this long (a pedestrian in the way that will not pass): plan
+    # around the moving obstacles as they stand now
+    stuck_replan_ns: int = 2_000_000_000
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -82,14 +85,18 @@ class COController:
         self._failures = 0
         self.replans = 0
         self._delta_cmd = 0.0
+        self._moving_ns: int | None = None
 
     def reset(self) -> None:
         self.path, self.segment, self._idx, self._task = None, 0, 0, None
         self._last_plan_ns, self._failures, self.replans = None, 0, 0
+        self._moving_ns = None
         self.mpc.reset()
 
-    def _plan(self, now_ns: int, pose: Pose2D, boxes, task: ParkingTask) -> bool:
+    def _plan(self, now_ns: int, pose: Pose2D, boxes, task: ParkingTask, freeze_dynamic: bool = False) -> bool:
         self._last_plan_ns = now_ns
+        if freeze_dynamic:  # plan around pedestrians where they stand (they are ignored otherwise)
+            boxes = [dataclasses.replace(b, vx=0.0, vy=0.0, kind="held_" + b.kind) for b in boxes]
         try:
             self.path = plan_path(pose, task.goal, boxes, task.lot, self.cfg.footprint, self.cfg.planner)
         except PlanningError as exc:
@@ -123,10 +130,16 @@ class COController:
             why = needs_replan(pose, self.path, boxes, task.lot, self.segment, cfg.footprint, cfg.planner)
             if why is None and self._failures >= cfg.max_failures_before_replan:
                 why = "stuck"
+            if why is None and self._moving_ns is not None and now_ns - self._moving_ns > cfg.stuck_replan_ns:
+                why = "waiting"
             if why is not None and abs(v) < 2 * cfg.stopped_mps:
                 log.info("CO re-plans: %s", why)
                 self.replans += 1
-                self._plan(now_ns, pose, boxes, task)
+                if not (why in ("waiting", "stuck") and self._plan(now_ns, pose, boxes, task, freeze_dynamic=True)):
+                    self._plan(now_ns, pose, boxes, task)
+                self._moving_ns = now_ns
+        if abs(v) >= cfg.stopped_mps or self._moving_ns is None:
+            self._moving_ns = now_ns
         if self.path is None:
             return BRAKE, COStatus(phase="planning_failed", goal_distance_m=gd, replans=self.replans)
 

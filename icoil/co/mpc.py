@@ -281,6 +281,28 @@ class MPC:
                        np.where(kinds == "wx", lot.x_max - m, lot.y_max - m)))
         return lbx, ubx, lbg, ubg
 
+    def _relax_close_pairs(self, prob: _Problem, state, obs: np.ndarray, lbg: np.ndarray) -> None:
+        """An obstacle already closer than d_safe (a pedestrian that stopped beside the car)
+        would make the problem infeasible from the first step and the car would brake for
+        ever. For such (obstacle, circle) pairs the bound becomes "no closer than now":
+        the car may hold or move away, never approach. Pairs outside d_safe keep it."""
+        offs = self.fp.circle_offsets_m
+        c, sn = np.cos(state[2]), np.sin(state[2])
+        cx, cy = state[0] + c * offs, state[1] + sn * offs  # (n_c,)
+        o = obs[:, None, :]
+        dx, dy = cx[None, :] - o[..., 0], cy[None, :] - o[..., 1]
+        uu = o[..., 2] * dx + o[..., 3] * dy
+        vv = -o[..., 3] * dx + o[..., 2] * dy
+        du = np.maximum(np.abs(uu) - o[..., 4], 0.0)
+        dv = np.maximum(np.abs(vv) - o[..., 5], 0.0)
+        pen = np.maximum(-np.maximum(np.abs(uu) - o[..., 4], np.abs(vv) - o[..., 5]), 0.0)
+        g0 = (du * du + dv * dv - pen * pen).ravel()  # (k_obs * n_c,), the order of path_g
+        lb = np.minimum(prob.rad2, g0 - 1e-6)
+        mask = prob.kinds == "obs"
+        n = int(mask.sum())
+        if n and n % len(lb) == 0 and np.any(lb < prob.rad2):
+            lbg[mask] = np.tile(lb, n // len(lb))
+
     def _solve_with(self, name, state, ref, rows, lot, direction, t0) -> MPCResult:
         cfg, H = self.cfg, self.cfg.horizon
         prob = self.problem(len(rows), name)
@@ -289,6 +311,7 @@ class MPC:
         p = np.concatenate([state, ref.T.ravel(order="F"), obs.T.ravel(order="F")])
         z0 = self._guess(state, ref, H).ravel()[: prob.n_w]
         lbx, ubx, lbg, ubg = self._bounds(prob, state, lot, direction)
+        self._relax_close_pairs(prob, state, obs, lbg)
         z0 = np.clip(z0, lbx, ubx)
         try:
             sol = prob.solver(x0=z0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
@@ -300,21 +323,29 @@ class MPC:
         states, inputs = z[:, :NX], z[:H, NX:]
         status = str(stats.get("return_status", "unknown"))
         ok = bool(stats.get("success", False)) and np.all(np.isfinite(z))
-        if ok and self._clearance(states[1:], rows, lot, 1) < -cfg.constraint_tol_m:
+        # pairs relaxed by _relax_close_pairs are held to "no closer than at the start"
+        d_eff = cfg.d_safe_m
+        if len(rows):
+            wide = LotBounds(x_min=-1e6, x_max=1e6, y_min=-1e6, y_max=1e6)
+            d_eff = min(d_eff, max(0.0, self._clearance(state[None, :], rows, wide, 0, d_safe_m=0.0)))
+        if ok and self._clearance(states[1:], rows, lot, 1, d_safe_m=d_eff,
+                                  wall_margin_m=cfg.wall_margin_m) < -cfg.constraint_tol_m:
             ok, status = False, "constraint_violation"
         return MPCResult(ok, status if not ok else "ok", states, inputs,
                          time.perf_counter() - t0, name, len(rows),
                          int(stats.get("iter_count", 0)))
 
     def _clearance(self, states: np.ndarray, rows: np.ndarray, lot: LotBounds, k0: int,
-                   d_safe_m: float | None = None) -> float:
+                   d_safe_m: float | None = None, wall_margin_m: float | None = None) -> float:
         """Worst margin (m) of ``states`` (steps k0, k0+1, ...) against d_safe and the walls.
 
         With ``d_safe_m=0`` it measures plain overlap (the start-state check).
         """
         cfg = self.cfg
         d_safe = cfg.d_safe_m if d_safe_m is None else d_safe_m
-        wall_m = cfg.wall_margin_m if d_safe_m is None else 0.0
+        if wall_margin_m is None:
+            wall_margin_m = cfg.wall_margin_m if d_safe_m is None else 0.0
+        wall_m = wall_margin_m
         worst = float(np.min(wall_clearance(self.fp, states[:, 0], states[:, 1], states[:, 2], lot))
                       - wall_m)
         if len(rows):

@@ -88,14 +88,20 @@ class ReferencePath:
         return sum(seg.length_m for seg in self.segments)
 
 
+#: Classes that move on their own: the planner leaves them to the MPC even while they stand
+#: still (a pedestrian waiting beside the car must not make the lot unplannable).
+DYNAMIC_KINDS = frozenset({"pedestrian", "cyclist", "vehicle_moving"})
+
+
 def _static_rows(boxes, cfg: PlannerConfig) -> np.ndarray:
-    return boxes_to_rows([b for b in boxes if b.speed_mps <= cfg.static_speed_mps])
+    return boxes_to_rows([b for b in boxes
+                          if b.speed_mps <= cfg.static_speed_mps and b.kind not in DYNAMIC_KINDS])
 
 
-def _free(fp, rows, lot, cfg, x, y, yaw) -> np.ndarray:
+def _free(fp, rows, lot, cfg, x, y, yaw, clearance_m: float | None = None) -> np.ndarray:
     ok = wall_clearance(fp, x, y, yaw, lot) >= cfg.wall_margin_m
     if len(rows):
-        ok &= footprint_clearance(fp, x, y, yaw, rows) >= cfg.clearance_m
+        ok &= footprint_clearance(fp, x, y, yaw, rows) >= (cfg.clearance_m if clearance_m is None else clearance_m)
     return ok
 
 
@@ -131,6 +137,13 @@ def plan_path(start: Pose2D, goal: Pose2D, boxes, lot: LotBounds,
     """Plan a collision-free forward/reverse path; raises :class:`PlanningError` if none."""
     t0 = time.perf_counter()
     rows = _static_rows(boxes, cfg)
+    # a start already closer than the clearance to a box (a pedestrian planned around where it
+    # stands) would admit no first step; then the path may keep that distance, never less
+    clear = cfg.clearance_m
+    if len(rows):
+        c0 = float(np.min(footprint_clearance(fp, np.array([start.x]), np.array([start.y]),
+                                              np.array([start.yaw]), rows)))
+        clear = min(clear, max(0.0, c0 - 0.005))
     n_sub = max(1, int(round(cfg.step_m / cfg.sample_m)))
     kappas = (1.0 / cfg.turn_radius_m, 0.0, -1.0 / cfg.turn_radius_m)
     yaw_res = 2 * math.pi / cfg.yaw_bins
@@ -159,7 +172,7 @@ def plan_path(start: Pose2D, goal: Pose2D, boxes, lot: LotBounds,
         expansions += 1
         shot = _rs_shot((x, y, yaw), goal, cfg)
         if shot is not None and np.all(_free(fp, rows, lot, cfg, shot[0][:, 0], shot[0][:, 1],
-                                             shot[0][:, 2])):
+                                             shot[0][:, 2], clear)):
             chain = [shot[0]]
             while idx >= 0:
                 chain.append(nodes[idx][6])
@@ -177,7 +190,7 @@ def plan_path(start: Pose2D, goal: Pose2D, boxes, lot: LotBounds,
         xs = np.concatenate([c[2] for c in cand])
         ys = np.concatenate([c[3] for c in cand])
         ths = np.concatenate([c[4] for c in cand])
-        ok = _free(fp, rows, lot, cfg, xs, ys, ths).reshape(len(cand), n_sub).all(axis=1)
+        ok = _free(fp, rows, lot, cfg, xs, ys, ths, clear).reshape(len(cand), n_sub).all(axis=1)
         for (direction, kappa, xs_, ys_, ths_), good in zip(cand, ok):
             if not good:
                 continue

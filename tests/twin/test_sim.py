@@ -125,11 +125,20 @@ def test_pedestrian_walking_into_the_car_is_a_collision():
         assert [(c.object_id, c.kind) for c in st.collisions] == [(ped.obstacle_id, "pedestrian")]
 
 
-def test_pedestrian_yields_to_a_stopped_car(sim):
+def test_pedestrian_yields_to_a_stopped_car_then_turns_back(sim):
     sc = make_scenario("sensitivity", 4, n_moving=1)
     pedestrian_ahead(sim, sc)
-    assert drive(sim, DriveCommand(brake=1.0), 60).outcome is None
-    assert sim.objects()[-5].vy_mps == 0.0  # standing, waiting
+    vy0 = sim.objects()[-5].vy_mps
+    standing = False
+    for _ in range(30):
+        assert drive(sim, DriveCommand(brake=1.0), 1).outcome is None
+        standing |= sim.objects()[-5].vy_mps == 0.0
+    assert standing  # it stopped rather than walk into the car
+    turned = False
+    for _ in range(30):
+        assert drive(sim, DriveCommand(brake=1.0), 1).outcome is None
+        turned |= sim.objects()[-5].vy_mps * vy0 < 0
+    assert turned  # then it turned round and walked away (config: pedestrian_turn_back_s)
 
 
 def test_bad_commands_rejected_and_the_sim_goes_on(sim):
