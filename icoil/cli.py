@@ -7,7 +7,7 @@ import signal
 import sys
 import threading
 
-MODES = ("co",)
+MODES = ("co", "il")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -18,18 +18,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ns", default="/twin", help="vehicle namespace: /twin, /car, ... (default /twin)")
     p.add_argument("--boxes", default="ground-truth", choices=("ground-truth", "perception"),
                    help="obstacle boxes from the twin's ground truth or from `icoil perceive`")
+    p.add_argument("--model", metavar="PATH",
+                   help="IL checkpoint for --mode il (default: the shipped icoil/il/models/default.pt, "
+                        "or $ICOIL_IL_MODEL)")
     p.add_argument("--frames", type=int, metavar="N", help="exit after N frames")
     p.add_argument("--inputs-wait", type=float, default=2.0, metavar="S",
                    help="wait this long for a frame's boxes on the same clock (default 2)")
+    p.add_argument("--stats-out", metavar="FILE.json",
+                   help="on exit, write per-episode mode share and IL/CO compute rates")
     add_zenoh_args(p)
     add_log_args(p)
     return p
 
 
-def make_policy(mode: str):
+def make_policy(mode: str, model: str | None = None):
     if mode == "co":
         from icoil.co.node import COPolicy
         return COPolicy()
+    if mode == "il":
+        from icoil.il.errors import ILError
+        from icoil.il.node import ILControllerPolicy
+        try:
+            return ILControllerPolicy(model)
+        except ILError as exc:
+            raise SystemExit(f"icoil drive: cannot load the IL model: {exc}") from exc
     raise SystemExit(f"icoil drive: mode {mode!r} is not available")
 
 
@@ -42,9 +54,11 @@ def drive_main(argv: list[str] | None = None) -> int:
     from icoil.controller_node import ControllerNode, ControllerNodeConfig
 
     setup_logging(args)
-    policy = make_policy(args.mode)
+    policy = make_policy(args.mode, args.model)
     cfg = ControllerNodeConfig(namespace=args.ns, boxes=args.boxes, inputs_wait_s=args.inputs_wait)
     with Node(f"icoil_{args.mode}", args.ns, config=session_config(args)) as node:
+        if hasattr(policy, "attach"):
+            policy.attach(node, args.ns)
         ctl = ControllerNode(node, policy, cfg)
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: ctl.stop())
@@ -52,6 +66,11 @@ def drive_main(argv: list[str] | None = None) -> int:
         worker.start()
         while worker.is_alive():
             worker.join(0.2)
+        ctl.end_episode()
+    if args.stats_out:
+        import json
+        from pathlib import Path
+        Path(args.stats_out).write_text(json.dumps([e.to_dict() for e in ctl.episodes], indent=1))
     return 0
 
 

@@ -65,6 +65,33 @@ class Decision:
     extra: dict = field(default_factory=dict)
 
 
+@dataclass
+class EpisodeStats:
+    """Per-episode counts of the controller's decisions: mode share and compute times."""
+
+    frames: int = 0
+    mode_frames: dict = field(default_factory=dict)  # mode -> frames
+    il_times_s: list = field(default_factory=list)
+    co_times_s: list = field(default_factory=list)
+
+    def add(self, d: "Decision") -> None:
+        self.frames += 1
+        self.mode_frames[d.mode] = self.mode_frames.get(d.mode, 0) + 1
+        if d.il_time_s > 0:
+            self.il_times_s.append(d.il_time_s)
+        if d.co_time_s > 0:
+            self.co_times_s.append(d.co_time_s)
+
+    def to_dict(self) -> dict:
+        n = max(1, self.frames)
+        mean = lambda v: sum(v) / len(v) if v else None  # noqa: E731
+        il, co = mean(self.il_times_s), mean(self.co_times_s)
+        return {"frames": self.frames, "mode_share": {"il": self.mode_frames.get(0, 0) / n,
+                                                       "co": self.mode_frames.get(1, 0) / n},
+                "il_hz": 1.0 / il if il else None, "co_hz": 1.0 / co if co else None,
+                "il_mean_s": il, "co_mean_s": co}
+
+
 class Policy(Protocol):
     needs_bev: bool
 
@@ -82,10 +109,61 @@ class ControllerNodeConfig:
     odom_timeout_s: float = 0.5
 
 
-class _ByStamp:
+#: How many messages by stamp the node keeps per input (boxes, BEV); resim keeps the same.
+BOXES_KEEP = 20
+BEV_KEEP = 5
+
+
+def frame_order(last_stamp: int | None, stamp: int) -> str:
+    """How the node treats an odometry stamp after ``last_stamp`` (ns): "new" (a frame),
+    "old" (a repeat or out of order: skipped) or "reset" (more than 1 s back: a new episode)."""
+    if last_stamp is not None and stamp < last_stamp - int(1e9):
+        return "reset"
+    if last_stamp is not None and stamp <= last_stamp:
+        return "old"
+    return "new"
+
+
+def assemble_frame(odom, task, boxes_msg, exact: bool, bev, estimator: BoxVelocityEstimator):
+    """The pure part of a frame: nav_msgs/Odometry, the converted task (or None), the chosen
+    boxes message (or None) and whether its stamp matched, the BEV (or None) -> the
+    :class:`Frame` for the policy, or the braking :class:`Decision` the node sends instead.
+    ``estimator`` is updated with the boxes. ``icoil resim`` rebuilds frames with this too."""
+    stamp = msgs.stamp_ns(odom.header)
+    if task is None:
+        return Decision(command=BRAKE, mode=2, detail="no parking task")
+    if boxes_msg is None:
+        return Decision(command=BRAKE, mode=2, detail="no boxes yet")
+    x, y, yaw, v, _ = msgs.odometry_state(odom)
+    boxes = estimator.update(boxes_msg)
+    return Frame(stamp_ns=stamp, ego=(x, y, yaw, v, None), boxes=boxes, task=task, bev=bev,
+                 boxes_fresh=exact)
+
+
+class TaskInput:
+    """The parking task message -> the CO task, converted once per message; a bad one is
+    counted and the previous task kept."""
+
+    def __init__(self):
+        self.msg = None
+        self.task = None
+        self.bad = 0
+
+    def update(self, msg):
+        if msg is not None and msg is not self.msg:
+            self.msg = msg
+            try:
+                self.task = parking_task(msg)
+            except ValueError as exc:
+                self.bad += 1
+                raise ValueError(f"bad parking task ignored: {exc}") from exc
+        return self.task
+
+
+class StampBuffer:
     """The last few messages of a topic, by header stamp."""
 
-    def __init__(self, keep: int = 20):
+    def __init__(self, keep: int = BOXES_KEEP):
         self.keep = keep
         self._items: OrderedDict[int, Any] = OrderedDict()
         self._cond = threading.Condition()
@@ -101,18 +179,29 @@ class _ByStamp:
         with self._cond:
             return next(reversed(self._items.items())) if self._items else None
 
+    def pick(self, stamp: int, same_clock_s: float):
+        """(msg, exact, final) for ``stamp`` now: the message stamped ``stamp`` (exact), else
+        the newest; final = False when it is worth waiting (same clock, nothing newer yet)."""
+        with self._cond:
+            if stamp in self._items:
+                return self._items[stamp], True, True
+            last = next(reversed(self._items)) if self._items else None
+            same_clock = last is not None and abs(last - stamp) <= same_clock_s * 1e9
+            final = last is not None and (not same_clock or last > stamp)
+            return (self._items[last] if last is not None else None), False, final
+
     def get(self, stamp: int, wait_s: float, same_clock_s: float):
         """(msg, exact) for ``stamp``: waits for it when the stream runs on the same clock."""
         deadline = time.monotonic() + wait_s
         with self._cond:
             while True:
-                if stamp in self._items:
-                    return self._items[stamp], True
-                last = next(reversed(self._items)) if self._items else None
-                same_clock = last is not None and abs(last - stamp) <= same_clock_s * 1e9
-                if (last is not None and (not same_clock or last > stamp)) or time.monotonic() >= deadline:
-                    return (self._items[last], False) if last is not None else (None, False)
+                msg, exact, final = self.pick(stamp, same_clock_s)
+                if final or time.monotonic() >= deadline:
+                    return msg, exact
                 self._cond.wait(min(0.02, max(0.0, deadline - time.monotonic())))
+
+
+_ByStamp = StampBuffer
 
 
 class ControllerNode:
@@ -125,8 +214,8 @@ class ControllerNode:
         box_spec = topics.GT_DETECTIONS if cfg.boxes == "ground-truth" else topics.DETECTIONS
         if cfg.boxes not in ("ground-truth", "perception"):
             raise ValueError(f"boxes must be ground-truth or perception, not {cfg.boxes!r}")
-        self.boxes_by_stamp = _ByStamp()
-        self.bev_by_stamp = _ByStamp(keep=5)
+        self.boxes_by_stamp = StampBuffer(keep=BOXES_KEEP)
+        self.bev_by_stamp = StampBuffer(keep=BEV_KEEP)
         self.estimator = BoxVelocityEstimator()
         self.s_odom = node.create_subscription(topics.ODOM.resolve(ns), topics.ODOM.typename)
         self.s_boxes = node.create_subscription(box_spec.resolve(ns), box_spec.typename, self.boxes_by_stamp.add)
@@ -142,15 +231,15 @@ class ControllerNode:
         self._prefix = ns.strip("/").replace("/", "_")
         self.frames = 0
         self.stale_inputs = 0
-        self.bad_task = 0
         self.no_task_frames = 0
         self.errors = 0
         self._last_stamp: int | None = None
-        self._task_msg = None
-        self._task = None
+        self._task_input = TaskInput()
         self._warn = RateLimitedLog(log, 2.0)
         self.decisions: list[tuple[int, Decision]] = []  # kept small; for tests and summaries
         self.keep_decisions = 0
+        self.episodes: list[EpisodeStats] = []
+        self._episode = EpisodeStats()
 
     def stop(self) -> None:
         self._stop.set()
@@ -178,54 +267,54 @@ class ControllerNode:
     def _frame(self, odom) -> None:
         cfg = self.config
         stamp = msgs.stamp_ns(odom.header)
-        if self._last_stamp is not None and stamp < self._last_stamp - int(1e9):
+        order = frame_order(self._last_stamp, stamp)
+        if order == "reset":
             log.info("odometry went back in time: a new episode; resetting the controller")
+            self.end_episode()
             self.policy.reset()
             self.estimator.reset()
-            self._last_stamp = None
-        if self._last_stamp is not None and stamp <= self._last_stamp:
+        elif order == "old":
             return
         self._last_stamp = stamp
-        x, y, yaw, v, _ = msgs.odometry_state(odom)
         task = self._current_task()
+        boxes_msg, exact, bev = None, False, None
         if task is None:
             self.no_task_frames += 1
             self._warn.warning("no parking task yet on %s: braking", self.s_task.topic)
-            self._publish(stamp, Decision(command=BRAKE, mode=2, detail="no parking task"))
+        else:
+            boxes_msg, exact = self.boxes_by_stamp.get(stamp, cfg.inputs_wait_s, cfg.same_clock_s)
+            if self.s_bev is not None:
+                bev, bev_exact = self.bev_by_stamp.get(stamp, cfg.inputs_wait_s, cfg.same_clock_s)
+                exact = exact and bev_exact
+            if boxes_msg is None or not exact:
+                self.stale_inputs += 1
+        frame = assemble_frame(odom, task, boxes_msg, exact, bev, self.estimator)
+        if isinstance(frame, Decision):
+            self._publish(stamp, frame)
             return
-        boxes_msg, exact = self.boxes_by_stamp.get(stamp, cfg.inputs_wait_s, cfg.same_clock_s)
-        bev = None
-        if self.s_bev is not None:
-            bev, bev_exact = self.bev_by_stamp.get(stamp, cfg.inputs_wait_s, cfg.same_clock_s)
-            exact = exact and bev_exact
-        if boxes_msg is None:
-            self.stale_inputs += 1
-            self._publish(stamp, Decision(command=BRAKE, mode=2, detail="no boxes yet"))
-            return
-        if not exact:
-            self.stale_inputs += 1
-        boxes = self.estimator.update(boxes_msg)
-        frame = Frame(stamp_ns=stamp, ego=(x, y, yaw, v, None), boxes=boxes, task=task, bev=bev,
-                      boxes_fresh=exact)
         decision = self.policy.decide(frame)
         self.frames += 1
         self._publish(stamp, decision)
         if decision.path is not None:
             self._publish_path(stamp, decision.path)
 
+    @property
+    def bad_task(self) -> int:
+        return self._task_input.bad
+
+    def end_episode(self) -> None:
+        """Close the current episode's statistics (at a reset, and when the node stops)."""
+        if self._episode.frames:
+            self.episodes.append(self._episode)
+        self._episode = EpisodeStats()
+
     def _current_task(self):
         got = self.s_task.latest()
-        if got is None:
-            return None
-        msg = got[0]
-        if msg is not self._task_msg:
-            self._task_msg = msg
-            try:
-                self._task = parking_task(msg)
-            except ValueError as exc:
-                self.bad_task += 1
-                self._warn.warning("bad parking task ignored: %s", exc)
-        return self._task
+        try:
+            return self._task_input.update(got[0] if got is not None else None)
+        except ValueError as exc:
+            self._warn.warning("%s", exc)
+            return self._task_input.task
 
     def _publish(self, stamp: int, d: Decision) -> None:
         c = d.command
@@ -238,6 +327,7 @@ class ControllerNode:
             ratio=f(d.ratio), lambda_threshold=f(d.lambda_threshold), guard_frames_left=int(d.guard_frames_left),
             entropy=f(d.entropy), il_solve_time_s=f(d.il_time_s), co_solve_time_s=f(d.co_time_s),
             frame_stamp_ns=stamp, detail=d.detail), stamp)
+        self._episode.add(d)
         if self.keep_decisions:
             self.decisions.append((stamp, d))
             del self.decisions[:-self.keep_decisions]
