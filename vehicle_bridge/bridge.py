@@ -39,6 +39,8 @@ class BridgeConfig:
     car_engage_grace_s: float = 0.3         # the car must report ENABLED within this
     max_consecutive_tx_errors: int = 5
     dbc_path: str | None = None
+    periods_s: tuple[tuple[str, float], ...] = ()   # frame periods overriding the DBC (rates.py)
+    drive_on_command: bool = False   # a fresh command is sent at once (>= half a period apart)
 
     def __post_init__(self) -> None:
         if self.yaw_source not in YAW_SOURCES:
@@ -80,13 +82,19 @@ class BridgeCore:
 
     def __init__(self, config: BridgeConfig | None = None, codec: CanCodec | None = None) -> None:
         self.config = config or BridgeConfig()
-        self.codec = codec or CanCodec(self.config.dbc_path)
+        self.codec = codec or CanCodec(self.config.dbc_path, dict(self.config.periods_s))
         self.gate = SafetyGate(self.config.gate)
         self.rx = RxMonitor(self.codec, self.config.monitored, self.config.rx)
-        self.odometry = OdometryIntegrator()
+        # integrate whole steps while WHEEL_ODOM is healthy: the gap bound is its RX timeout
+        # (0.2 s at the DBC's 20 ms; longer for the slower rate profiles, rates.py)
+        odom_gap_s = self.rx.timeout_s("WHEEL_ODOM") if "WHEEL_ODOM" in self.config.monitored else 0.2
+        self.odometry = OdometryIntegrator(max_dt_s=odom_gap_s)
         self._drive_period_ns = int(self.codec.period_s("DRIVE_CMD") * 1e9)
         self._hb_period_ns = int(self.codec.period_s("CTRL_HEARTBEAT") * 1e9)
         self._next_drive_ns: int | None = None
+        self._last_drive_ns: int | None = None
+        self._command_pending = False
+        self.on_odometry = None   # optional callable(), run after each odometry update (node hook)
         self._next_hb_ns: int | None = None
         self._counters = {name: 0 for name in TX_MESSAGES}
         self._last_sent_enable = False
@@ -106,7 +114,10 @@ class BridgeCore:
         """A controller command (CARLA convention). False if rejected (non-finite)."""
         cmd = DriveCommand(float(throttle), float(brake), -float(steer) * self.config.max_steer_rad,
                            bool(reverse), bool(hand_brake))
-        return self.gate.on_command(now_ns, cmd)
+        ok = self.gate.on_command(now_ns, cmd)
+        if ok and self.config.drive_on_command:
+            self._command_pending = True
+        return ok
 
     def on_enable(self, now_ns: int, enable: bool) -> bool:
         """Explicit enable/disable from the controller; refused while feedback is unhealthy,
@@ -159,6 +170,8 @@ class BridgeCore:
         elif frame.name == "WHEEL_ODOM":
             self._odom = dict(frame.signals)
             self.odometry.update(now_ns, self._speed(), self._yaw_rate())
+            if self.on_odometry is not None:
+                self.on_odometry()
         elif frame.name == "BATTERY":
             self._battery = dict(frame.signals)
         elif frame.name == "FAULTS":
@@ -170,6 +183,8 @@ class BridgeCore:
         if self._next_drive_ns is None:
             return 0
         deadline = min(self._next_drive_ns, self._next_hb_ns)
+        if self._command_pending:
+            deadline = min(deadline, self._early_drive_ns())
         stale = self.gate.stale_deadline_ns()
         if stale is not None:
             deadline = min(deadline, stale + 1)
@@ -187,11 +202,16 @@ class BridgeCore:
               and now_ns - self._enable_ns > self.config.car_engage_grace_s * 1e9):
             gate.on_stop(now_ns, StopReason.CAR_DISENGAGED)
         stale = gate.stale_deadline_ns()
-        stop_pending = self._last_sent_enable and (stale is None or now_ns > stale)
+        # a stop goes out at once: stale command, or any stop/fault since the last drive frame
+        stop_pending = self._last_sent_enable and (stale is None or now_ns > stale
+                                                   or gate.state != GateState.ENABLED)
         frames: list[CanFrame] = []
-        if now_ns >= self._next_drive_ns or stop_pending:
+        early = self._command_pending and now_ns >= self._early_drive_ns()
+        if now_ns >= self._next_drive_ns or stop_pending or early:
             frames.append(self.drive_frame(now_ns))
             self._next_drive_ns = now_ns + self._drive_period_ns
+            self._last_drive_ns = now_ns
+            self._command_pending = False
         if now_ns >= self._next_hb_ns:
             frames.append(self._encode("CTRL_HEARTBEAT", {"CTRL_STATE": int(gate.state),
                                                           "STOP_REASON": int(gate.reason)}))
@@ -241,6 +261,10 @@ class BridgeCore:
         }
 
     # ---- internals ----------------------------------------------------------------------
+    def _early_drive_ns(self) -> int:
+        """Earliest time a command may go out ahead of the grid: half a period after the last."""
+        return 0 if self._last_drive_ns is None else self._last_drive_ns + self._drive_period_ns // 2
+
     def _encode(self, name: str, signals: dict) -> CanFrame:
         counter = self._counters[name]
         self._counters[name] = (counter + 1) % 16

@@ -31,6 +31,9 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timeout-scale", type=float, default=1.0, metavar="K",
                    help="multiply every safety timeout by K >= 1 (HIL in a software-emulated VM only; "
                         "the car itself runs at 1)")
+    p.add_argument("--can-rates", default="nominal", choices=("nominal", "hil"),
+                   help="frame rates: the DBC's (nominal) or the HIL profile (20 Hz drive and feedback, "
+                        "1 Hz battery/faults; docs/hil.md); the bridge and the ECU must agree")
     add_zenoh_args(p)
     add_log_args(p)
 
@@ -42,42 +45,18 @@ def _ready(path: str | None) -> None:
         Path(path).write_text(f"{time.time_ns()}\n")
 
 
-def scaled_bridge_config(scale: float, **kw):
-    """BridgeConfig with the stale-command, RX and engage timeouts multiplied by ``scale``."""
-    from dataclasses import replace
+def scaled_bridge_config(scale: float, profile: str = "nominal", **kw):
+    """BridgeConfig of a CAN rate profile with every timeout x ``scale`` (rates.py)."""
+    from .rates import bridge_config
 
-    from .bridge import BridgeConfig
-    from .errors import ConfigError
-
-    if not scale >= 1.0:
-        raise ConfigError("--timeout-scale must be >= 1")
-    base = BridgeConfig(**kw)
-    if scale == 1.0:
-        return base
-    return replace(base, gate=replace(base.gate, cmd_timeout_s=base.gate.cmd_timeout_s * scale),
-                   rx=replace(base.rx, timeout_min_s=base.rx.timeout_min_s * scale,
-                              timeout_period_factor=base.rx.timeout_period_factor * scale),
-                   car_engage_grace_s=base.car_engage_grace_s * scale)
+    return bridge_config(profile, scale, **kw)
 
 
-def scaled_ecu_config(scale: float):
-    """EcuConfig with the command, heartbeat and RX timeouts multiplied by ``scale`` (and a
-    coarser plant step, 20 ms, when scaled: the emulated CPU is slow)."""
-    from dataclasses import replace
+def scaled_ecu_config(scale: float, profile: str = "nominal"):
+    """EcuConfig of a CAN rate profile with every timeout x ``scale`` (rates.py)."""
+    from .rates import ecu_config
 
-    from .ecu import EcuConfig
-    from .errors import ConfigError
-
-    if not scale >= 1.0:
-        raise ConfigError("--timeout-scale must be >= 1")
-    base = EcuConfig()
-    if scale == 1.0:
-        return base
-    return replace(base, plant_step_s=0.02,
-                   safety=replace(base.safety, cmd_timeout_s=base.safety.cmd_timeout_s * scale,
-                                  heartbeat_timeout_s=base.safety.heartbeat_timeout_s * scale),
-                   rx=replace(base.rx, timeout_min_s=base.rx.timeout_min_s * scale,
-                              timeout_period_factor=base.rx.timeout_period_factor * scale))
+    return ecu_config(profile, scale)
 
 
 def bridge_main(argv: list[str] | None = None) -> int:
@@ -90,6 +69,8 @@ def bridge_main(argv: list[str] | None = None) -> int:
                         "re-engage after a stale-command stop, never after a fault or e-stop")
     p.add_argument("--publish-frames", action="store_true", help="raw frames on <ns>/can/rx and <ns>/can/tx")
     p.add_argument("--odom-rate", type=float, default=50.0, metavar="HZ", help="odometry rate (default 50)")
+    p.add_argument("--status-rate", type=float, default=20.0, metavar="HZ",
+                   help="<ns>/vehicle/status rate (default 20)")
     p.add_argument("--no-liveliness", action="store_true", help="do not watch the controller's liveliness")
     p.add_argument("--yaw-source", default="steer", choices=("steer", "gyro", "wheels"))
     _common(p)
@@ -105,8 +86,9 @@ def bridge_main(argv: list[str] | None = None) -> int:
     setup_logging(args)
     stop = StopFlag()
     cfg = BridgeNodeConfig(namespace=args.ns, auto_enable=args.auto_enable, publish_frames=args.publish_frames,
-                           watch_liveliness=not args.no_liveliness, odom_rate_hz=args.odom_rate)
-    bcfg = scaled_bridge_config(args.timeout_scale, yaw_source=args.yaw_source)
+                           watch_liveliness=not args.no_liveliness, odom_rate_hz=args.odom_rate,
+                           status_rate_hz=args.status_rate, odom_on_frame=args.can_rates != "nominal")
+    bcfg = scaled_bridge_config(args.timeout_scale, args.can_rates, yaw_source=args.yaw_source)
     core = TappedBridgeCore(bcfg) if args.publish_frames else None
     try:
         runner = BridgeRunner(_bus_config(args), bcfg, core=core)
@@ -158,8 +140,15 @@ def ecu_main(argv: list[str] | None = None) -> int:
             plant = KeyspacePlant(node, args.ns)
         else:
             plant = KinematicPlant(x_m=args.pose[0], y_m=args.pose[1], yaw_rad=args.pose[2])
-        runner = EcuRunner(_bus_config(args), EcuCore(plant, scaled_ecu_config(args.timeout_scale)))
+        core = EcuCore(plant, scaled_ecu_config(args.timeout_scale, args.can_rates))
+        runner = EcuRunner(_bus_config(args), core)
         runner.start()
+        if args.plant == "twin" and core.config.feedback_on_state:
+            def fresh_state() -> None:
+                runner.call(core.on_plant_state)
+                runner.poke()
+
+            plant.on_new_state = fresh_state
     except VehicleBridgeError as exc:
         print(f"icoil ecu: {exc}", file=sys.stderr)
         if node is not None:

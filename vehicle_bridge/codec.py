@@ -12,6 +12,7 @@ a bad frame comes back as ``DecodedFrame(valid=False, reason=...)`` and is count
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from dataclasses import dataclass, field
@@ -52,9 +53,21 @@ def crc8_j1850(data: bytes) -> int:
     return crc ^ 0xFF
 
 
+@functools.lru_cache(maxsize=256)
+def _crc_after_id(arbitration_id: int) -> int:
+    """The CRC register after the id's two bytes (init 0xFF, no final xor)."""
+    crc = 0xFF
+    for byte in ((arbitration_id >> 8) & 0xFF, arbitration_id & 0xFF):
+        crc = _CRC8_J1850[crc ^ byte]
+    return crc
+
+
 def frame_checksum(arbitration_id: int, data: bytes) -> int:
     """The protocol checksum of a frame: CRC-8/SAE-J1850 over id (2 bytes, big endian) + data[0:7]."""
-    return crc8_j1850(bytes(((arbitration_id >> 8) & 0xFF, arbitration_id & 0xFF)) + bytes(data[:7]))
+    crc, table = _crc_after_id(arbitration_id), _CRC8_J1850
+    for byte in data[:7]:
+        crc = table[crc ^ byte]
+    return crc ^ 0xFF
 
 
 def frame_counter(data: bytes) -> int:
@@ -94,6 +107,32 @@ class CodecStats:
     decode_error: int = 0
 
 
+class _Field(NamedTuple):
+    """One Intel (little-endian) integer signal of an 8-byte frame, for the struct-free fast path."""
+
+    name: str
+    shift: int
+    mask: int
+    sign_bit: int        # 0 for unsigned
+    to_raw: object       # cantools' own conversion (same rounding as cantools' encode)
+    to_scaled: object
+
+
+def _fast_layout(msg) -> tuple[_Field, ...] | None:
+    """The fast-path layout of ``msg``, or None when a signal is big-endian, float or
+    multiplexed (then cantools encodes and decodes that message)."""
+    fields = []
+    for sig in msg.signals:
+        if sig.byte_order != "little_endian" or sig.conversion.is_float or sig.multiplexer_ids \
+                or sig.is_multiplexer:
+            return None
+        fields.append(_Field(sig.name, sig.start, (1 << sig.length) - 1,
+                             (1 << (sig.length - 1)) if sig.is_signed else 0,
+                             sig.conversion.numeric_scaled_to_raw,  # numbers in, as our encode gives
+                             functools.partial(sig.conversion.raw_to_scaled, decode_choices=False)))
+    return tuple(fields)
+
+
 def default_dbc_path() -> Path:
     """Path of the packaged ``dbc/scale_car.dbc``."""
     return Path(str(resources.files("vehicle_bridge") / "dbc" / "scale_car.dbc"))
@@ -102,7 +141,12 @@ def default_dbc_path() -> Path:
 class CanCodec:
     """Encoder/decoder for the frames of one DBC, with counter and checksum handling."""
 
-    def __init__(self, dbc_path: str | Path | None = None) -> None:
+    def __init__(self, dbc_path: str | Path | None = None,
+                 periods_s: Mapping[str, float] | None = None, *, fast: bool = True) -> None:
+        """``periods_s`` overrides the DBC's nominal cycle time of some messages (s), e.g. the
+        HIL rate profile (vehicle_bridge/rates.py); both ends of a bus must use the same.
+        ``fast``: pack/unpack Intel integer signals with plain integer arithmetic (the same
+        bits and values as cantools, tested; about 3x cheaper); False: cantools for all."""
         path = Path(dbc_path) if dbc_path is not None else default_dbc_path()
         try:
             self._db = cantools.database.load_file(str(path))
@@ -119,6 +163,14 @@ class CanCodec:
                 s.name: (float(s.minimum), float(s.maximum)) for s in msg.signals
                 if s.name not in (COUNTER_SIGNAL, CHECKSUM_SIGNAL)
             }
+        self._fast = {m.name: _fast_layout(m) if fast else None for m in self._db.messages}
+        self._periods_s: dict[str, float] = {}
+        for name, period in dict(periods_s or {}).items():
+            if name not in self._by_name:
+                raise DbcError(f"period override for unknown message {name!r}")
+            if not (math.isfinite(period) and 0.001 <= period <= 10.0):
+                raise DbcError(f"{name}: period {period!r} s outside [0.001, 10]")
+            self._periods_s[name] = float(period)
         self.stats = CodecStats()
 
     def frame_id(self, name: str) -> int:
@@ -129,7 +181,10 @@ class CanCodec:
             raise EncodeError(f"unknown message {name!r}") from exc
 
     def period_s(self, name: str) -> float:
-        """The DBC cycle time (GenMsgCycleTime) of message ``name`` in seconds."""
+        """The cycle time of message ``name`` in seconds: the override given to the codec, else
+        the DBC's GenMsgCycleTime."""
+        if name in self._periods_s:
+            return self._periods_s[name]
         cycle_ms = self._by_name[name].cycle_time
         if not cycle_ms:
             raise DbcError(f"{name}: no GenMsgCycleTime")
@@ -167,7 +222,14 @@ class CanCodec:
         values[COUNTER_SIGNAL] = counter % COUNTER_MODULO
         values[CHECKSUM_SIGNAL] = 0
         msg = self._by_name[name]
-        data = bytearray(msg.encode(values, scaling=True, padding=False, strict=False))
+        layout = self._fast[name]
+        if layout is not None:
+            word = 0
+            for f in layout:
+                word |= (f.to_raw(values[f.name]) & f.mask) << f.shift
+            data = bytearray(word.to_bytes(FRAME_LENGTH_BYTES, "little"))
+        else:
+            data = bytearray(msg.encode(values, scaling=True, padding=False, strict=False))
         data[7] = frame_checksum(msg.frame_id, data)
         self.stats.encoded += 1
         return CanFrame(msg.frame_id, bytes(data))
@@ -185,6 +247,21 @@ class CanCodec:
             self.stats.bad_checksum += 1
             return DecodedFrame(False, arbitration_id, msg.name, counter=frame_counter(data),
                                 reason="bad_checksum")
+        layout = self._fast[msg.name]
+        if layout is not None:
+            word = int.from_bytes(data, "little")
+            signals: dict[str, float] = {}
+            counter = 0
+            for f in layout:
+                raw = (word >> f.shift) & f.mask
+                if raw & f.sign_bit:
+                    raw -= f.sign_bit << 1
+                if f.name == COUNTER_SIGNAL:
+                    counter = raw
+                elif f.name != CHECKSUM_SIGNAL:
+                    signals[f.name] = float(f.to_scaled(raw))
+            self.stats.decoded += 1
+            return DecodedFrame(True, arbitration_id, msg.name, signals, counter)
         try:
             raw = msg.decode(bytes(data), decode_choices=False, scaling=True)
         except Exception as exc:  # cantools raises several types; a bad frame is data, not a crash

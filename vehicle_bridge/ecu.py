@@ -25,6 +25,7 @@ log = logging.getLogger(__name__)
 
 ECU_TX_MESSAGES = ("VEHICLE_STATUS", "WHEEL_ODOM", "BATTERY", "FAULTS")
 ECU_RX_MESSAGES = ("DRIVE_CMD", "CTRL_HEARTBEAT")
+FEEDBACK_MESSAGES = ("VEHICLE_STATUS", "WHEEL_ODOM")
 LOW_BATTERY_SOC = 0.15
 
 
@@ -36,10 +37,13 @@ class EcuConfig:
     rx: RxConfig = field(default_factory=RxConfig)
     plant_step_s: float = 0.005
     dbc_path: str | None = None
+    periods_s: tuple[tuple[str, float], ...] = ()   # frame periods overriding the DBC (rates.py)
+    tick_on_command: bool = False   # apply each valid DRIVE_CMD at once (a coarse plant step)
+    feedback_on_state: bool = False  # send status + odometry when the plant reports a new state
 
     def __post_init__(self) -> None:
-        if not 0 < self.plant_step_s <= 0.02:
-            raise ConfigError("plant_step_s must lie in (0, 0.02] s")
+        if not 0 < self.plant_step_s <= 0.05:
+            raise ConfigError("plant_step_s must lie in (0, 0.05] s")
 
 
 class EcuCore:
@@ -48,7 +52,7 @@ class EcuCore:
     def __init__(self, plant: Plant | None = None, config: EcuConfig | None = None,
                  codec: CanCodec | None = None) -> None:
         self.config = config or EcuConfig()
-        self.codec = codec or CanCodec(self.config.dbc_path)
+        self.codec = codec or CanCodec(self.config.dbc_path, dict(self.config.periods_s))
         self.plant = plant if plant is not None else KinematicPlant()
         self.safety = EcuSafety(self.config.safety)
         self.rx = RxMonitor(self.codec, ECU_RX_MESSAGES, self.config.rx)
@@ -58,6 +62,9 @@ class EcuCore:
         self._plant_ns: int | None = None
         self._step_ns = int(self.config.plant_step_s * 1e9)
         self.last_actuation = Actuation(0.0, self.config.safety.stop_brake, 0.0, False, False)
+        self._command_pending = False
+        self._feedback_pending = False
+        self._last_feedback_ns: int | None = None
 
     # ---- inputs -------------------------------------------------------------------------
     def on_can_frame(self, now_ns: int, arbitration_id: int, data: bytes) -> None:
@@ -69,8 +76,15 @@ class EcuCore:
             act = Actuation(s["THROTTLE"], s["BRAKE"], s["STEER_ANGLE_CMD"], s["REVERSE"] > 0.5,
                             s["HAND_BRAKE"] > 0.5)
             self.safety.on_drive(now_ns, act, s["ENABLE"] > 0.5)
+            self._command_pending = self.config.tick_on_command
         elif frame.name == "CTRL_HEARTBEAT":
             self.safety.on_heartbeat(now_ns)
+
+    def on_plant_state(self, now_ns: int) -> None:
+        """The plant has a new state: with ``feedback_on_state`` its VEHICLE_STATUS and
+        WHEEL_ODOM go out at the next tick (at least half a period after the last ones)."""
+        if self.config.feedback_on_state:
+            self._feedback_pending = True
 
     def press_estop(self, now_ns: int) -> None:
         self.safety.press_estop(now_ns)
@@ -83,9 +97,16 @@ class EcuCore:
 
     # ---- output -------------------------------------------------------------------------
     def next_deadline_ns(self) -> int:
-        if self._next_ns is None or self._plant_ns is None:
+        if self._next_ns is None or self._plant_ns is None or self._command_pending:
             return 0
-        return min(min(self._next_ns.values()), self._plant_ns + self._step_ns)
+        deadline = min(min(self._next_ns.values()), self._plant_ns + self._step_ns)
+        if self._feedback_pending:
+            deadline = min(deadline, self._early_feedback_ns())
+        return deadline
+
+    def _early_feedback_ns(self) -> int:
+        last = self._last_feedback_ns
+        return 0 if last is None else last + self._periods_ns["WHEEL_ODOM"] // 2
 
     def tick(self, now_ns: int) -> list[CanFrame]:
         """Safety checks, plant integration up to ``now_ns``, and the frames due."""
@@ -102,11 +123,20 @@ class EcuCore:
         while now_ns - self._plant_ns >= self._step_ns:
             self.plant.step(self._step_ns / 1e9, act)
             self._plant_ns += self._step_ns
+        if self._command_pending:  # a new command reaches the plant now, not at the next step
+            self._command_pending = False
+            self.plant.step(0.0, act)
         frames = []
+        if self._feedback_pending and now_ns >= self._early_feedback_ns():
+            self._feedback_pending = False
+            for name in FEEDBACK_MESSAGES:
+                self._next_ns[name] = min(self._next_ns[name], now_ns)
         for name in ECU_TX_MESSAGES:
             if now_ns >= self._next_ns[name]:
                 frames.append(self._encode(name, self._signals(name)))
                 self._next_ns[name] = now_ns + self._periods_ns[name]
+                if name == "WHEEL_ODOM":
+                    self._last_feedback_ns = now_ns
         return frames
 
     def _signals(self, name: str) -> dict[str, float]:

@@ -4,8 +4,8 @@ controller -> Zenoh -> bridge -> vcan0 -> ECU -> plant/actuation -> twin -> plan
 -> vcan0 -> bridge -> odom -> controller. On the host: a router, the twin in plant mode under
 ``/car`` and the controller (``icoil drive --mode co --ns /car --boxes ground-truth``: the sim
 command but the namespace). The bridge and the ECU run on vcan0: directly where the kernel has
-vcan, otherwise inside a virtme-ng VM (qemu, software emulation) whose router the host's router
-reaches through a qemu port forward on 127.0.0.1 (docs/hil.md). Exit 0 on a successful park;
+vcan, otherwise inside a virtme-ng VM (qemu, software emulation) as Zenoh clients of the host's
+router, reached through qemu's user network (docs/hil.md). Exit 0 on a successful park;
 ``--out`` gets the twin's episode record, with a ``hil`` entry added (where, timings, the
 bridge's and the ECU's last diagnostics).
 """
@@ -28,7 +28,7 @@ log = logging.getLogger(__name__)
 
 REPO = Path(__file__).resolve().parents[1]
 NS = "/car"
-GUEST_ZENOH_PORT = 7447
+GUEST_HOST_IP = "10.0.2.2"   # qemu user networking: the host's 127.0.0.1 as the guest sees it
 
 
 def free_port() -> int:
@@ -52,23 +52,30 @@ def icoil(*args: str) -> list[str]:
     return [sys.executable, "-m", "keyspace.cli_main", *args]
 
 
-def can_endpoint_commands(connect: str, ready_dir: Path, extra: tuple[str, ...] = (),
-                          odom_rate_hz: float = 50.0) -> dict[str, list[str]]:
-    """The bridge and the ECU on socketcan vcan0, as the host or the guest runs them."""
-    z = ["--connect", connect, *extra]
+def can_endpoint_commands(zenoh: dict[str, list[str]], ready_dir: Path, extra: tuple[str, ...] = (),
+                          odom_rate_hz: float = 50.0, status_rate_hz: float = 20.0,
+                          can_rates: str = "nominal") -> dict[str, list[str]]:
+    """The bridge and the ECU on socketcan vcan0, as the host or the guest runs them;
+    ``zenoh`` gives each its Zenoh options (``--connect ...`` or ``--zenoh-config ...``)."""
+    z = ["--can-rates", can_rates, *extra]
     return {
         "ecu": icoil("ecu", "--interface", "socketcan", "--channel", "vcan0", "--plant", "twin", "--ns", NS,
-                     "--ready-file", str(ready_dir / "ecu.ready"), *z),
+                     "--ready-file", str(ready_dir / "ecu.ready"), *zenoh["ecu"], *z),
         "bridge": icoil("bridge", "--interface", "socketcan", "--channel", "vcan0", "--ns", NS, "--auto-enable",
-                        "--odom-rate", str(odom_rate_hz), "--ready-file", str(ready_dir / "bridge.ready"), *z),
+                        "--odom-rate", str(odom_rate_hz), "--status-rate", str(status_rate_hz),
+                        "--ready-file", str(ready_dir / "bridge.ready"), *zenoh["bridge"], *z),
     }
 
 
-def guest_script(rw: Path, max_s: float, scale: float = 1.0) -> str:
-    """The VM's /init work: vcan0, the network, a router, the ECU and the bridge, until
-    ``rw/stop`` appears (the guest's stdout does not reach the host: logs go to ``rw``)."""
-    cmds = can_endpoint_commands(f"tcp/127.0.0.1:{GUEST_ZENOH_PORT}", rw,
-                                 ("--zenoh-mode", "client", "--timeout-scale", str(scale)), odom_rate_hz=20.0)
+def guest_script(rw: Path, max_s: float, scale: float = 1.0, can_rates: str = "hil",
+                 router_port: int = 7447) -> str:
+    """The VM's /init work: vcan0, the network, the ECU and the bridge until ``rw/stop``
+    appears. No router in the guest: both are Zenoh clients of the host's router, which qemu's
+    user network shows the guest at GUEST_HOST_IP (the host's loopback). The guest's stdout
+    does not reach the host: logs go to ``rw``."""
+    z = ["--zenoh-mode", "client", "--connect", f"tcp/{GUEST_HOST_IP}:{router_port}"]
+    cmds = can_endpoint_commands({"ecu": z, "bridge": z}, rw, ("--timeout-scale", str(scale)), odom_rate_hz=20.0,
+                                 status_rate_hz=10.0, can_rates=can_rates)
     q = shlex.join
     return f"""#!/bin/sh
 exec > {rw}/guest.log 2>&1
@@ -78,16 +85,20 @@ modprobe vcan && ip link add dev vcan0 type vcan && ip link set up vcan0 || echo
 modprobe virtio_net; ip link set lo up; ip addr add 10.0.2.15/24 dev eth0; ip link set eth0 up
 cd {REPO}
 set +x
-{q(icoil("router", "--listen", f"tcp/0.0.0.0:{GUEST_ZENOH_PORT}"))} > {rw}/router.log 2>&1 &
-n=0
-while ! grep -q listening {rw}/router.log && [ $n -lt 1200 ]; do sleep 0.1; n=$((n+1)); done
-date +%s.%N > {rw}/router.time
 {q(cmds["ecu"])} > {rw}/ecu.log 2>&1 &
 ECU=$!
 {q(cmds["bridge"])} > {rw}/bridge.log 2>&1 &
 BRIDGE=$!
 n=0
+while {{ [ ! -e {rw}/ecu.ready ] || [ ! -e {rw}/bridge.ready ]; }} && [ $n -lt 3000 ]; do sleep 0.1; n=$((n+1)); done
+echo "ready: cpu ticks at uptime $(cut -d' ' -f1 /proc/uptime):"
+for p in $ECU $BRIDGE; do echo "pid $p $(cut -d' ' -f2,14,15 /proc/$p/stat)"; done
+head -1 /proc/stat
+n=0
 while [ ! -e {rw}/stop ] && [ $n -lt {int(max_s * 10)} ]; do sleep 0.1; n=$((n+1)); done
+echo "cpu ticks (utime stime, 1/100 s) at uptime $(cut -d' ' -f1 /proc/uptime):"
+for p in $ECU $BRIDGE; do echo "pid $p $(cut -d' ' -f2,14,15 /proc/$p/stat)"; done
+head -1 /proc/stat
 kill -TERM $BRIDGE; wait $BRIDGE; echo "bridge rc=$?"
 kill -TERM $ECU; wait $ECU; echo "ecu rc=$?"
 ip -s link show vcan0
@@ -153,6 +164,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vm-cpus", type=int, default=1, help="guest CPUs (default 1: the host needs the rest)")
     p.add_argument("--vm-timeout-scale", type=float, default=3.0, metavar="K",
                    help="safety timeouts x K for the bridge and the ECU in the emulated VM (default 3)")
+    p.add_argument("--vm-nice", type=int, default=-10, metavar="N",
+                   help="run qemu at this niceness when root (default -10: the emulated CPU is the "
+                        "bottleneck; 0 leaves it alone)")
+    p.add_argument("--host-nice", type=int, default=-5, metavar="N",
+                   help="run the host's router, twin and controller at this niceness when root "
+                        "(default -5: real time against other load; 0 leaves them alone)")
     p.add_argument("--kvm", action="store_true", help="let qemu use KVM (default: software emulation)")
     p.add_argument("--logs", metavar="DIR", help="keep every process's log here (default: a folder in --cache)")
     p.add_argument("-v", "--verbose", action="count", default=0)
@@ -165,16 +182,18 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     cache = Path(args.cache).resolve()
-    if args.setup or args.setup_only:
-        rc = run_setup(cache)
-        if rc or args.setup_only:
-            return rc
+    if args.setup_only:
+        return run_setup(cache)
     where = args.where
     if where == "auto":
         where = "host" if vcan_on_host() else "vm"
     elif where == "host" and not vcan_on_host():
         print("icoil hil: this kernel has no vcan (try --where vm)", file=sys.stderr)
         return 2
+    if args.setup and where == "vm":  # a kernel with vcan needs no VM set-up
+        rc = run_setup(cache)
+        if rc:
+            return rc
     run_dir = Path(args.logs).resolve() if args.logs else cache / f"run-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}"
     run_dir.mkdir(parents=True, exist_ok=True)
     for stale in ("stop", "ecu.ready", "bridge.ready", "guest.done"):
@@ -187,6 +206,8 @@ def main(argv: list[str] | None = None) -> int:
     def start(name: str, cmd: list[str], **kw) -> subprocess.Popen:
         logs[name] = open(run_dir / f"{name}.log", "w")
         log.info("start %s: %s", name, shlex.join(cmd))
+        if args.host_nice and os.geteuid() == 0 and name != "vm":
+            cmd = ["nice", "-n", str(args.host_nice), *cmd]
         procs[name] = subprocess.Popen(cmd, cwd=REPO, stdout=logs[name], stderr=subprocess.STDOUT, **kw)
         return procs[name]
 
@@ -202,28 +223,23 @@ def main(argv: list[str] | None = None) -> int:
             if kernel is None or vng is None:
                 print(f"icoil hil: no VM set-up in {cache} (run `icoil hil --setup-only`)", file=sys.stderr)
                 return 2
-            guest_port = free_port()
-            conf = run_dir / "router.json5"
-            conf.write_text(json.dumps({
-                "mode": "router", "listen": {"endpoints": [router_ep]},
-                "connect": {"endpoints": [f"tcp/127.0.0.1:{guest_port}"]},
-                "scouting": {"multicast": {"enabled": False}},
-                "timestamping": {"enabled": {"router": True, "peer": True, "client": True}}}))
-            start("router", icoil("router", "--zenoh-config", str(conf)))
+            start("router", icoil("router", "--listen", router_ep))
             script = run_dir / "guest.sh"
-            script.write_text(guest_script(run_dir, args.boot_timeout + args.timeout + 120, args.vm_timeout_scale))
+            script.write_text(guest_script(run_dir, args.boot_timeout + args.timeout + 120, args.vm_timeout_scale,
+                                           router_port=port))
             script.chmod(0o755)
-            qemu = (f"-netdev user,id=n1,restrict=on,hostfwd=tcp:127.0.0.1:{guest_port}-:{GUEST_ZENOH_PORT} "
-                    "-device virtio-net-pci,netdev=n1")
-            cmd = [vng, "--run", str(kernel), "--rwdir", str(run_dir), "--memory", "1G", "--cpus", str(args.vm_cpus),
+            qemu = "-netdev user,id=n1 -device virtio-net-pci,netdev=n1"
+            nice = ["nice", "-n", str(args.vm_nice)] if args.vm_nice and os.geteuid() == 0 else []
+            cmd = [*nice, vng, "--run", str(kernel), "--rwdir", str(run_dir), "--memory", "1G", "--cpus", str(args.vm_cpus),
                    f"--qemu-opts={qemu}", "--exec", f"sh {script}"]
             if not args.kvm:
-                cmd.insert(3, "--disable-kvm")
+                cmd.insert(len(nice) + 3, "--disable-kvm")
             start("vm", cmd, env=dict(os.environ, PATH=f"{Path(sys.executable).parent}:{os.environ.get('PATH', '')}"),
                   stdin=subprocess.DEVNULL)
         else:
             start("router", icoil("router", "--listen", router_ep))
-            for name, cmd in can_endpoint_commands(router_ep, run_dir).items():
+            z = ["--connect", router_ep]
+            for name, cmd in can_endpoint_commands({"ecu": z, "bridge": z}, run_dir).items():
                 start(name, cmd)
         endpoints = [procs[n] for n in procs if n in ("vm", "ecu", "bridge")]
         if not _wait_files([run_dir / "ecu.ready", run_dir / "bridge.ready"], args.boot_timeout,

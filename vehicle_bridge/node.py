@@ -8,8 +8,8 @@ can_msgs/msg/Frame on ``<ns>/can/rx`` and ``<ns>/can/tx``.
 
 Engaging: ``<ns>/control/enable`` (std_msgs/Bool) is the explicit enable/disable. With
 ``auto_enable`` the bridge enables itself on a fresh command from a live controller while the
-gate is stopped only for want of commands (NOT_ENABLED, STALE_COMMAND): never after an
-e-stop, a fault, NaN, lost liveliness or an operator's disable.
+gate is stopped only for want of timely traffic (NOT_ENABLED, STALE_COMMAND, CAR_DISENGAGED):
+never after an e-stop, a fault, NaN, lost liveliness, manual mode or an operator's disable.
 
 Controller liveliness: the rmw_zenoh liveliness tokens of the publishers on
 ``<ns>/control/cmd``; when the last one goes (the process died or closed its session) the
@@ -45,7 +45,9 @@ log = logging.getLogger(__name__)
 
 FAULT_BITS = ("HEARTBEAT_LOST", "CMD_STALE", "CMD_CHECKSUM", "CMD_COUNTER", "ESTOP_PRESSED",
               "LOW_BATTERY", "MANUAL_OVERRIDE", "CMD_OUT_OF_RANGE")
-AUTO_ENABLE_REASONS = (StopReason.NOT_ENABLED, StopReason.STALE_COMMAND)
+# the stops for want of timely traffic: no command yet, a stale command, the car's own
+# command/heartbeat timeout (CAR_DISENGAGED; the car checks its own rules again on the new edge)
+AUTO_ENABLE_REASONS = (StopReason.NOT_ENABLED, StopReason.STALE_COMMAND, StopReason.CAR_DISENGAGED)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -61,6 +63,7 @@ class BridgeNodeConfig:
     battery_rate_hz: float = 2.0
     diagnostics_rate_hz: float = 1.0
     frame_queue: int = 4096
+    odom_on_frame: bool = False   # publish odometry as each WHEEL_ODOM arrives (<= odom_rate_hz)
 
     def __post_init__(self) -> None:
         rates = (self.odom_rate_hz, self.status_rate_hz, self.battery_rate_hz, self.diagnostics_rate_hz)
@@ -77,7 +80,10 @@ class TappedBridgeCore(BridgeCore):
         self.tx_tap: collections.deque = collections.deque(maxlen=maxlen)
 
     def on_can_frame(self, now_ns: int, arbitration_id: int, data: bytes) -> None:
-        self.rx_tap.append((time.time_ns(), arbitration_id, bytes(data)))
+        # wall-clock stamp of the core's own ``now_ns`` (the runner's monotonic bus time), so a
+        # replay of can/rx feeds the core the same intervals as live
+        stamp = time.time_ns() - max(0, time.monotonic_ns() - now_ns)
+        self.rx_tap.append((stamp, arbitration_id, bytes(data)))
         super().on_can_frame(now_ns, arbitration_id, data)
 
     def tick(self, now_ns: int) -> list[CanFrame]:
@@ -168,6 +174,9 @@ class BridgeNode:
         self.s_enable = sub(topics.CONTROL_ENABLE.resolve(ns), topics.CONTROL_ENABLE.typename, self._on_enable)
         self.s_pose = sub(INITIAL_POSE.resolve(ns), INITIAL_POSE.typename, self._on_initial_pose)
         self._next: dict[str, float] = {}
+        self._odom_event = threading.Event()
+        if cfg.odom_on_frame:
+            runner.core.on_odometry = self._odom_event.set
 
     # ---- inputs (Zenoh threads) ---------------------------------------------------------------
     def _on_publishers(self, count: int) -> None:
@@ -217,36 +226,45 @@ class BridgeNode:
         self.runner.call(lambda now: self.runner.core.odometry.reset(*values))
 
     # ---- outputs ------------------------------------------------------------------------------
-    def spin_once(self, now_mono_s: float | None = None) -> None:
-        """Publish whatever is due (call at >= the highest rate)."""
+    def spin_once(self, now_mono_s: float | None = None, odom_fresh: bool = False) -> None:
+        """Publish whatever is due (call at >= the highest rate). ``odom_fresh``: a WHEEL_ODOM
+        just arrived; odometry then goes out at once if half its period has passed."""
         now = time.monotonic() if now_mono_s is None else now_mono_s
         cfg = self.config
         stamp = self._clock()
         state = None
         for name, rate in (("odom", cfg.odom_rate_hz), ("status", cfg.status_rate_hz),
                            ("battery", cfg.battery_rate_hz), ("diag", cfg.diagnostics_rate_hz)):
-            if now < self._next.get(name, 0.0):
+            due = self._next.get(name, 0.0)
+            if name == "odom" and odom_fresh:
+                due -= 0.5 / rate
+            if now < due:
                 continue
-            self._next[name] = max(self._next.get(name, 0.0) + 1.0 / rate, now)
+            self._next[name] = now + 1.0 / rate if name == "odom" and odom_fresh else \
+                max(self._next.get(name, 0.0) + 1.0 / rate, now)
             state = state or self.runner.vehicle_state()
             getattr(self, f"_publish_{name}")(state, stamp)
         self._publish_frames()
 
     def run(self, stop: Callable[[], bool], period_s: float | None = None) -> None:
-        """Publish until ``stop()`` or the runner's loop ends."""
+        """Publish until ``stop()`` or the runner's loop ends: sleep until the next item is
+        due (at most ``period_s``), or, with ``odom_on_frame``, until a WHEEL_ODOM arrives."""
         period = period_s or 1.0 / max(self.config.odom_rate_hz, self.config.status_rate_hz)
-        period = min(period, 0.02)
-        next_t = time.monotonic()
+        if self.config.publish_frames:  # raw frames leave at least every 20 ms
+            period = min(period, 0.02)
+        fresh = False
         while not stop() and self.runner.running:
             try:
-                self.spin_once()
+                self.spin_once(odom_fresh=fresh)
             except Exception as exc:  # a bug in publishing must not end the bridge: count, log
                 self.counters["publish_errors"] += 1
                 self._warn.warning("publishing failed (%d so far): %r", self.counters["publish_errors"], exc)
-            next_t += period
-            time.sleep(max(0.0, next_t - time.monotonic()))
-            if time.monotonic() - next_t > 1.0:
-                next_t = time.monotonic()
+            wait = min(period, max(0.0, min(self._next.values(), default=0.0) - time.monotonic()))
+            if self.config.odom_on_frame:
+                fresh = self._odom_event.wait(wait)
+                self._odom_event.clear()
+            else:
+                time.sleep(wait)
 
     def _publish_odom(self, s: VehicleState, stamp: int) -> None:
         self.p_odom.publish(msgs.odometry(stamp, s.x_m, s.y_m, s.yaw_rad, s.speed_mps, s.yaw_rate_radps,

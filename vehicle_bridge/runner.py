@@ -21,6 +21,7 @@ from .bus import BusConfig, CanPort
 log = logging.getLogger(__name__)
 
 MAX_WAIT_S = 0.05
+MAX_FRAME_AGE_NS = 1_000_000_000
 
 
 class CoreRunner:
@@ -75,6 +76,22 @@ class CoreRunner:
         with self._lock:
             return fn(self._clock(), *args, **kwargs)
 
+    def poke(self) -> int:
+        """Tick now, from the caller's thread, if the core has something due (a fresh command,
+        a new plant state); returns the frames sent. The core's own rules decide what is due,
+        so this is the same tick as the loop's, only without waiting for its wake-up."""
+        port = self.port
+        if port is None or not self.running:
+            return 0
+        with self._lock:
+            now = self._clock()
+            if now < self.core.next_deadline_ns():
+                return 0
+            frames = self.core.tick(now)
+            for frame in frames:
+                self._after_send(now, port.send(frame))
+            return len(frames)
+
     def _safe_frames_locked(self) -> list:
         if self._safe_frames is None:
             return []
@@ -83,6 +100,15 @@ class CoreRunner:
 
     def _after_send(self, now_ns: int, ok: bool) -> None:
         """Hook for subclasses (the bridge counts TX failures)."""
+
+    def _frame_time_ns(self, msg: Any) -> int:
+        """When the frame was on the bus, on the runner's clock: now minus the age given by
+        its receive timestamp (SocketCAN: the kernel's; virtual: the sender's), so a loop that
+        wakes late still stamps odometry and RX checks with the bus time. An implausible
+        timestamp (negative or over MAX_FRAME_AGE_S old) falls back to now."""
+        now = self._clock()
+        age_ns = time.time_ns() - int(msg.timestamp * 1e9)
+        return now - age_ns if 0 <= age_ns <= MAX_FRAME_AGE_NS else now
 
     def _run(self) -> None:
         port = self.port
@@ -100,7 +126,7 @@ class CoreRunner:
                     try:
                         with self._lock:
                             if msg is not None:
-                                self.core.on_can_frame(self._clock(), msg.arbitration_id,
+                                self.core.on_can_frame(self._frame_time_ns(msg), msg.arbitration_id,
                                                        bytes(msg.data))
                             now = self._clock()
                             if now >= self.core.next_deadline_ns():
@@ -126,7 +152,10 @@ class BridgeRunner(CoreRunner):
 
     def submit_command(self, throttle: float, steer: float, brake: float,
                        reverse: bool = False, hand_brake: bool = False) -> bool:
-        return self.call(self.core.on_command, throttle, steer, brake, reverse, hand_brake)
+        ok = self.call(self.core.on_command, throttle, steer, brake, reverse, hand_brake)
+        if ok and self.core.config.drive_on_command:
+            self.poke()
+        return ok
 
     def enable(self, enable: bool = True) -> bool:
         return self.call(self.core.on_enable, enable)

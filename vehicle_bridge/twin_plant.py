@@ -87,6 +87,7 @@ class KeyspacePlant(Plant):
         self._current = self.config.IDLE_CURRENT_A
         self._soc = 1.0
         self._hand_brake = False
+        self.on_new_state = None   # optional callable(), run (Zenoh thread) after each new state
         self.published = 0
         self.states = 0
         self.stale_steps = 0
@@ -100,6 +101,8 @@ class KeyspacePlant(Plant):
             self._reverse = msg.gear == msg.GEAR_REVERSE
             self._state_ns = time.monotonic_ns()
             self.states += 1
+        if self.on_new_state is not None:
+            self.on_new_state()
 
     @property
     def has_state(self) -> bool:

@@ -18,6 +18,14 @@ def test_guest_script_runs_only_the_can_endpoints_on_vcan0(tmp_path):
     assert text.count("--channel vcan0") == 2 and "--plant twin" in text and "--auto-enable" in text
     assert "--timeout-scale 3.0" in text and f"{tmp_path}/stop" in text
     assert "cli_main twin" not in text and "cli_main drive" not in text  # the twin and the controller stay on the host
+    # no guest router: both are clients of the host's router; both run the same HIL rate profile
+    assert "cli_main router" not in text and text.count("--zenoh-mode client --connect tcp/10.0.2.2:7447") == 2
+    assert text.count("--can-rates hil") == 2 and "--status-rate 10.0" in text
+
+
+def test_host_endpoints_run_the_nominal_rates(tmp_path):
+    cmds = hil.can_endpoint_commands({"ecu": ["--connect", "x"], "bridge": ["--connect", "x"]}, tmp_path)
+    assert all("--can-rates" in c and c[c.index("--can-rates") + 1] == "nominal" for c in cmds.values())
 
 
 def test_timeout_scale_multiplies_every_timeout_and_refuses_below_one():
