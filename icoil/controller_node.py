@@ -223,6 +223,8 @@ class ControllerNode:
         self.s_bev = (node.create_subscription(topics.BEV_IMAGE.resolve(ns), topics.BEV_IMAGE.typename,
                                                self.bev_by_stamp.add, qos=SENSOR_QOS)
                       if policy.needs_bev else None)
+        if hasattr(policy, "attach"):  # policies with outputs of their own (IL's probabilities)
+            policy.attach(node, ns)
         self.p_cmd = node.create_publisher(topics.CONTROL_CMD.resolve(ns), topics.CONTROL_CMD.typename)
         self.p_status = node.create_publisher(topics.ICOIL_STATUS.resolve(ns), topics.ICOIL_STATUS.typename)
         self.p_path = node.create_publisher(topics.PLAN.resolve(ns), topics.PLAN.typename)

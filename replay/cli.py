@@ -1,4 +1,4 @@
-"""``icoil record``, ``icoil play`` and ``icoil inspect``."""
+"""``icoil record``, ``icoil play``, ``icoil inspect`` and ``icoil resim``."""
 
 from __future__ import annotations
 
@@ -155,3 +155,86 @@ def inspect_main(argv: list[str] | None = None) -> int:
         print(f"icoil inspect: {exc}", file=sys.stderr)
         return 1
     return 0
+
+
+def _make_policy(mode: str, sets: list[str], model: str | None):
+    """A fresh controller policy of ``mode``; ``sets`` override COConfig (CO only)."""
+    from .overrides import apply_overrides
+
+    if mode == "co":
+        from icoil.co.controller import COConfig
+        from icoil.co.node import COPolicy
+
+        return COPolicy(apply_overrides(COConfig(), sets))
+    if sets:
+        raise ReplayError(f"--set applies to --mode co (COConfig); mode {mode} has no overrides")
+    from icoil.cli import make_policy
+
+    return make_policy(mode, model)
+
+
+def resim_main(argv: list[str] | None = None) -> int:
+    """Re-run the controller on a recording's inputs and diff its commands with the recorded
+    ones (exit 1 at a divergence); or, with --can, replay recorded CAN frames into a bridge."""
+    import json
+
+    from tqdm import tqdm
+
+    from .reader import open_recording
+
+    p = argparse.ArgumentParser(prog="icoil resim", description=resim_main.__doc__)
+    p.add_argument("recording", metavar="IN.mcap")
+    p.add_argument("--mode", default="co", help="controller mode: co, il (default co)")
+    p.add_argument("--model", metavar="PATH", help="IL checkpoint for --mode il")
+    p.add_argument("--ns", default=None, help="vehicle namespace (default /twin; /car with --can)")
+    p.add_argument("--boxes", default="ground-truth", choices=("ground-truth", "perception"),
+                   help="which boxes the recorded controller used (as icoil drive --boxes)")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a COConfig setting, dotted into its groups: mpc.d_safe_m=0.06, "
+                        "tracking.fwd_speed_mps=0.2 (repeatable; values are Python literals)")
+    p.add_argument("--tol", type=float, default=1e-6, help="absolute tolerance per field (default 1e-6)")
+    p.add_argument("--ignore", nargs="+", default=[], metavar="FIELD",
+                   help="fields not compared (e.g. header.stamp)")
+    p.add_argument("--inputs-wait", type=float, default=2.0, metavar="S",
+                   help="the recorded controller's --inputs-wait (default 2)")
+    p.add_argument("--first", action="store_true", help="stop at the first divergence")
+    p.add_argument("--can", action="store_true",
+                   help="CAN replay: feed <ns>/can/rx into a fresh bridge core and diff its "
+                        "odometry and vehicle status with the recorded ones")
+    p.add_argument("--pose-tol", type=float, metavar="M",
+                   help="--can: tolerance on the integrated pose (default --tol; about 1e-3 for "
+                        "frames stamped at receive time, see docs/replay.md)")
+    p.add_argument("--out", metavar="DIFF.json", help="write the result as JSON")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_log_args(p)
+    args = p.parse_args(argv)
+    setup_logging(args)
+    try:
+        rec = open_recording(args.recording)
+        if args.can:
+            from .canreplay import CanReplayConfig, replay_can
+
+            cfg = CanReplayConfig(namespace=args.ns or "/car", tol=args.tol, pose_tol_m=args.pose_tol,
+                                  ignore=tuple(args.ignore))
+            result = replay_can(rec, cfg)
+        else:
+            from .resim import ResimConfig, count_frames, resim
+
+            cfg = ResimConfig(namespace=args.ns or "/twin", boxes=args.boxes, tol=args.tol,
+                              ignore=tuple(args.ignore), inputs_wait_s=args.inputs_wait,
+                              stop_at_first=args.first)
+            policy = _make_policy(args.mode, args.sets, args.model)
+            with tqdm(total=count_frames(rec, cfg), unit="frame", file=sys.stderr,
+                      disable=args.no_progress) as bar:
+                result = resim(rec, policy, cfg, bar.update)
+    except (ReplayError, OSError, ValueError) as exc:
+        print(f"icoil resim: {exc}", file=sys.stderr)
+        return 2
+    out = result.to_dict()
+    if not args.can:
+        out.update({"mode": args.mode, "boxes": args.boxes, "overrides": args.sets, "tol": args.tol})
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(out, indent=2))
+    print(result.summary())
+    return 1 if result.diverged else 0

@@ -1,0 +1,133 @@
+"""icoil resim: the demo episode, recorded by `icoil demo`, re-simulated with zero divergence;
+a changed controller parameter diverges at the frame an independent re-run finds."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+from icoil.co.controller import COConfig
+from icoil.co.node import COPolicy
+from icoil.controller_node import Frame
+from icoil.inputs import BoxVelocityEstimator, parking_task
+from keyspace import msgs
+from replay import open_recording
+from replay.cli import resim_main
+from replay.overrides import OverrideError, apply_overrides
+from replay.resim import NothingToCompareError, ResimConfig, recorded_frames, resim
+
+from ..conftest import free_port
+
+REV_SPEED = "tracking.rev_speed_mps=0.15"
+
+
+@pytest.fixture(scope="module")
+def demo_mcap(tmp_path_factory):
+    """`icoil demo` (easy, seed 3, no cameras) on its own router: about 7 s."""
+    out = tmp_path_factory.mktemp("demo")
+    proc = subprocess.run([sys.executable, "-m", "keyspace.cli_main", "demo", "--out", str(out), "--level", "easy",
+                           "--seed", "3", "--no-cameras", "--connect", f"tcp/127.0.0.1:{free_port()}"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr[-3000:]
+    return out / "demo.mcap"
+
+
+def test_resim_of_the_demo_has_zero_divergence(demo_mcap, tmp_path, capsys):
+    out = tmp_path / "diff.json"
+    assert resim_main([str(demo_mcap), "--mode", "co", "--ns", "/twin", "--out", str(out), "--no-progress",
+                       "--tol", "0"]) == 0
+    assert "no divergence" in capsys.readouterr().out
+    d = json.loads(out.read_text())
+    n_cmds = open_recording(demo_mcap).topics()["/twin/control/cmd"].count
+    assert d["first_divergence"] is None and d["divergent_frames"] == 0
+    assert d["frames"] == n_cmds > 100  # every recorded command was re-made, bit for bit
+
+
+def _independent_commands(path, config):
+    """A second, naive re-run: lockstep pairing by stamp (boxes and command stamped like the
+    odometry), the latest task, a fresh COPolicy; (throttle, steer, brake, reverse) per frame."""
+    rec = open_recording(path)
+    boxes, cmds, frames = {}, {}, []
+    task = None
+    for m in rec.decoded(topics=["/twin/odom", "/twin/ground_truth/detections", "/twin/parking/task",
+                                 "/twin/control/cmd"]):
+        if m.topic == "/twin/parking/task":
+            task = m.msg
+        elif m.topic == "/twin/ground_truth/detections":
+            boxes[msgs.stamp_ns(m.msg.header)] = m.msg
+        elif m.topic == "/twin/control/cmd":
+            cmds[msgs.stamp_ns(m.msg.header)] = m.msg
+        else:
+            frames.append((msgs.stamp_ns(m.msg.header), m.msg, task))
+    policy, est = COPolicy(config), BoxVelocityEstimator()
+    out = []
+    for stamp, odom, task_msg in frames:
+        x, y, yaw, v, _ = msgs.odometry_state(odom)
+        f = Frame(stamp_ns=stamp, ego=(x, y, yaw, v, None), boxes=est.update(boxes[stamp]),
+                  task=parking_task(task_msg))
+        c = policy.decide(f).command
+        out.append((stamp, (c.throttle, c.steer, c.brake, c.reverse)))
+    recorded = [(s, (c.throttle, c.steer, c.brake, c.reverse)) for s, c in sorted(cmds.items())]
+    return recorded, out
+
+
+def _first_difference(a, b, tol=1e-5):
+    for i, ((s, x), (_, y)) in enumerate(zip(a, b)):
+        if any(abs(float(p) - float(q)) > tol for p, q in zip(x, y)):
+            return i, s
+    return None
+
+
+def test_a_changed_parameter_diverges_where_an_independent_rerun_says(demo_mcap, tmp_path):
+    recorded, base = _independent_commands(demo_mcap, COConfig())
+    assert _first_difference(recorded, base) is None  # the naive re-run agrees with the recording
+    _, changed = _independent_commands(demo_mcap, apply_overrides(COConfig(), [REV_SPEED]))
+    expect = _first_difference(base, changed)
+    assert expect is not None and expect[0] > 20  # the reverse segment, well into the run
+    out = tmp_path / "diff.json"
+    assert resim_main([str(demo_mcap), "--set", REV_SPEED, "--out", str(out), "--no-progress"]) == 1
+    d = json.loads(out.read_text())["first_divergence"]
+    assert (d["frame"], d["stamp_ns"]) == expect
+    assert d["topic"] == "/twin/control/cmd" and d["field"] in ("throttle", "steer", "brake", "reverse")
+    i = expect[0]
+    k = ("throttle", "steer", "brake", "reverse").index(d["field"])
+    assert math.isclose(d["expected"], recorded[i][1][k], abs_tol=1e-6)
+    assert math.isclose(d["actual"], changed[i][1][k], abs_tol=1e-6)
+    assert d["t_s"] == pytest.approx((d["stamp_ns"] - recorded[0][0]) / 1e9)
+    assert "ego" in d and "seg" in d["recorded_detail"]
+
+
+def test_library_api_stop_at_first_and_frame_inputs(demo_mcap):
+    rec = open_recording(demo_mcap)
+    frames = list(recorded_frames(rec, ResimConfig()))
+    assert all(f.exact and f.boxes_msg is not None and f.task_msg is not None for f in frames)
+    assert [f.index for f in frames] == list(range(len(frames)))
+    policy = COPolicy(apply_overrides(COConfig(), [REV_SPEED]))
+    res = resim(rec, policy, ResimConfig(stop_at_first=True))
+    assert res.diverged and res.divergent_frames == 1 and res.frames == res.first.frame + 1
+    with pytest.raises(NothingToCompareError):
+        list(recorded_frames(rec, ResimConfig(namespace="/car")))
+
+
+def test_overrides_reject_unknown_keys_and_wrong_kinds():
+    cfg = apply_overrides(COConfig(), ["mpc.d_safe_m=0.06", "tracking.fwd_speed_mps=1", "mpc.solver=ipopt",
+                                       "replan_period_ns=5e8"])
+    assert cfg.mpc.d_safe_m == 0.06 and cfg.tracking.fwd_speed_mps == 1.0 and cfg.mpc.solver == "ipopt"
+    assert cfg.replan_period_ns == 500_000_000 and COConfig().mpc.d_safe_m != 0.06  # not mutated
+    for bad, words in [("mpc.d_safe=0.1", "unknown setting 'mpc.d_safe'"), ("nope.x=1", "unknown setting 'nope'"),
+                       ("mpc=1", "group of settings"), ("mpc.horizon=2.5", "not a int"),
+                       ("mpc.d_safe_m.x=1", "not a group"), ("mpc.d_safe_m", "dotted.key=value"),
+                       ("mpc.fallback_solver=1", "not a bool")]:
+        with pytest.raises(OverrideError, match=words.replace("(", r"\(")):
+            apply_overrides(COConfig(), [bad])
+
+
+def test_cli_errors_exit_2(demo_mcap, tmp_path, capsys):
+    assert resim_main([str(demo_mcap), "--set", "mpc.nope=1", "--no-progress"]) == 2
+    assert "unknown setting 'mpc.nope'" in capsys.readouterr().err
+    assert resim_main([str(tmp_path / "missing.mcap"), "--no-progress"]) == 2
+    assert resim_main([str(demo_mcap), "--ns", "/car", "--no-progress"]) == 2
