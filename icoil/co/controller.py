@@ -50,6 +50,8 @@ class COConfig:
     # stopped short of the goal this long (a pedestrian in the way that will not pass): plan
     # around the moving obstacles as they stand now
     stuck_replan_ns: int = 2_000_000_000
+    # when no path clears every box, plan around those within this distance only
+    near_boxes_m: float = 1.2
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -100,9 +102,20 @@ class COController:
         try:
             self.path = plan_path(pose, task.goal, boxes, task.lot, self.cfg.footprint, self.cfg.planner)
         except PlanningError as exc:
-            log.warning("CO planning failed: %s", exc)
-            self.path = None
-            return False
+            # Far boxes are the least certain (perception from 2 m: a parked car's heading can be
+            # off by 90 deg). Plan around the near ones; the far ones are checked again as the car
+            # approaches ("blocked" re-plans) and the MPC keeps clear of every box meanwhile.
+            near = [b for b in boxes if math.hypot(b.x - pose.x, b.y - pose.y) <= self.cfg.near_boxes_m]
+            try:
+                if len(near) == len(boxes):
+                    raise
+                self.path = plan_path(pose, task.goal, near, task.lot, self.cfg.footprint, self.cfg.planner)
+                log.info("CO planned around the %d boxes within %.1f m only (%s)", len(near),
+                         self.cfg.near_boxes_m, exc)
+            except PlanningError as exc2:
+                log.warning("CO planning failed: %s", exc2)
+                self.path = None
+                return False
         self.segment, self._idx, self._failures = 0, 0, 0
         self.mpc.reset()
         log.info("CO planned %.2f m, %d segments, %.1f ms", self.path.length_m,

@@ -52,6 +52,7 @@ class PlannerConfig:
     final_direction: int = -1
     spacing_m: float = 0.05
     max_expansions: int = 6000
+    max_time_s: float = 0.5   # a failing search must not stall the control loop
     static_speed_mps: float = 0.05
     stray_m: float = 0.25
     stray_yaw_rad: float = 0.6
@@ -162,7 +163,8 @@ def plan_path(start: Pose2D, goal: Pose2D, boxes, lot: LotBounds,
     heap = [(h(start.x, start.y, start.yaw), 0)]
     closed: set = set()
     expansions = 0
-    while heap and expansions < cfg.max_expansions:
+    deadline = t0 + cfg.max_time_s
+    while heap and expansions < cfg.max_expansions and (expansions % 50 or time.perf_counter() < deadline):
         _, idx = heapq.heappop(heap)
         x, y, yaw, d0, g, _, _ = nodes[idx]
         k = key(x, y, yaw)
