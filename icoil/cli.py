@@ -7,14 +7,17 @@ import signal
 import sys
 import threading
 
-MODES = ("co", "il")
+MODES = ("icoil", "il", "co")
 
 
 def build_parser() -> argparse.ArgumentParser:
     from keyspace.cli import add_log_args, add_zenoh_args
 
     p = argparse.ArgumentParser(prog="icoil drive", description=drive_main.__doc__)
-    p.add_argument("--mode", default="co", choices=MODES, help="controller mode (default co)")
+    p.add_argument("--mode", default="icoil", choices=MODES,
+                   help="icoil (IL and CO switched by HSA; the default), il or co alone")
+    p.add_argument("--hsa-config", metavar="FILE.toml", help="HSA thresholds for --mode icoil "
+                   "(default: icoil/config/icoil.toml, written by icoil calibrate)")
     p.add_argument("--ns", default="/twin", help="vehicle namespace: /twin, /car, ... (default /twin)")
     p.add_argument("--boxes", default="ground-truth", choices=("ground-truth", "perception"),
                    help="obstacle boxes from the twin's ground truth or from `icoil perceive`")
@@ -31,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def make_policy(mode: str, model: str | None = None):
+def make_policy(mode: str, model: str | None = None, hsa_config: str | None = None):
     if mode == "co":
         from icoil.co.node import COPolicy
         return COPolicy()
@@ -42,6 +45,13 @@ def make_policy(mode: str, model: str | None = None):
             return ILControllerPolicy(model)
         except ILError as exc:
             raise SystemExit(f"icoil drive: cannot load the IL model: {exc}") from exc
+    if mode == "icoil":
+        from icoil.icoil_policy import ICOILPolicy, load_hsa_config
+        from icoil.il.errors import ILError
+        try:
+            return ICOILPolicy(model, hsa=load_hsa_config(hsa_config))
+        except (ILError, FileNotFoundError, ValueError) as exc:
+            raise SystemExit(f"icoil drive --mode icoil: {exc}") from exc
     raise SystemExit(f"icoil drive: mode {mode!r} is not available")
 
 
@@ -54,11 +64,9 @@ def drive_main(argv: list[str] | None = None) -> int:
     from icoil.controller_node import ControllerNode, ControllerNodeConfig
 
     setup_logging(args)
-    policy = make_policy(args.mode, args.model)
+    policy = make_policy(args.mode, args.model, args.hsa_config)
     cfg = ControllerNodeConfig(namespace=args.ns, boxes=args.boxes, inputs_wait_s=args.inputs_wait)
     with Node(f"icoil_{args.mode}", args.ns, config=session_config(args)) as node:
-        if hasattr(policy, "attach"):
-            policy.attach(node, args.ns)
         ctl = ControllerNode(node, policy, cfg)
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: ctl.stop())

@@ -1,7 +1,7 @@
-"""``icoil train``: train the IL network on a demonstration dataset (a thin wrapper over train()).
+"""``icoil train`` and ``icoil collect``: thin wrappers over train() and collect().
 
-Entry point (pyproject ``[project.entry-points."icoil.commands"]``):
-``train = "icoil.il.cli:train_main"``.
+Entry points (pyproject ``[project.entry-points."icoil.commands"]``):
+``train = "icoil.il.cli:train_main"``, ``collect = "icoil.il.cli:collect_main"``.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import sys
 from icoil.il.errors import ILError
 from icoil.il.train import TrainConfig, train
 
-__all__ = ["train_main", "build_train_parser"]
+__all__ = ["train_main", "build_train_parser", "collect_main", "build_collect_parser"]
 
 
 def _triple(text: str) -> tuple[int, int, int]:
@@ -60,6 +60,72 @@ def train_main(argv: list[str] | None = None) -> int:
         return 2
     print(f"best epoch {result.best_epoch}: validation accuracy {result.best_val_accuracy:.3f} "
           f"({result.device}); checkpoints {result.best_path}, {result.last_path}")
+    return 0
+
+
+def build_collect_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``icoil collect``."""
+    from icoil.il.collect import STARTS, CollectConfig
+
+    d = CollectConfig()
+    p = argparse.ArgumentParser(prog="icoil collect", description="Drive the CO expert in the twin (in-process) "
+                                "and record BEV images with the expert's action classes (docs/il.md).")
+    p.add_argument("--out", required=True, help="new dataset directory")
+    p.add_argument("--trim", metavar="SRC", help="instead of collecting: copy dataset SRC to --out without stop "
+                   "runs longer than --max-stop-run")
+    p.add_argument("--max-stop-run", type=int, default=d.max_stop_run, metavar="N",
+                   help="keep at most N consecutive stop samples per episode (0: all; default %(default)s)")
+    p.add_argument("--levels", nargs="+", default=list(d.levels), choices=list(d.levels))
+    p.add_argument("--seeds", default=f"{d.seed_start}:{d.seed_stop}", metavar="A:B",
+                   help="scenario seeds A..B-1 (default %(default)s; keep < 1000, evaluation uses 1000+)")
+    p.add_argument("--starts", nargs="+", default=list(d.starts), choices=list(STARTS),
+                   help="start kinds, rotated by seed (default: all)")
+    p.add_argument("--dagger", type=float, default=d.dagger_p, metavar="P",
+                   help="probability per segment that the learner (--learner) or the noisy expert drives "
+                        "while the expert labels (default %(default)s)")
+    p.add_argument("--learner", metavar="CKPT", help="IL checkpoint that drives perturbed segments")
+    p.add_argument("--segment-frames", type=int, default=d.segment_frames, help="frames per driver segment")
+    p.add_argument("--noise-steer", type=float, default=d.noise_steer, help="noisy expert steer offset bound")
+    p.add_argument("--stride-forward", type=int, default=d.stride_forward, help="record every n-th forward frame")
+    p.add_argument("--stride-reverse", type=int, default=d.stride_reverse, help="record every n-th reverse frame")
+    p.add_argument("--colour-jitter", type=float, default=d.colour_jitter, help="+- per RGB channel, 0..1 units")
+    p.add_argument("--max-frames", type=int, default=d.max_frames, help="episode cap in 20 Hz frames")
+    p.add_argument("--rng-seed", type=int, default=d.rng_seed, help="seed of the randomization and DAgger draws")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.add_argument("-v", "--verbose", action="store_true")
+    return p
+
+
+def collect_main(argv: list[str] | None = None) -> int:
+    """Record IL demonstrations: the CO expert drives the twin (in-process), BEV + action classes."""
+    import shlex
+
+    from icoil.il.collect import CollectConfig, collect, parse_seeds, trim_dataset
+
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_collect_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    try:
+        if args.trim:
+            card = trim_dataset(args.trim, args.out, args.max_stop_run, command="icoil collect " + shlex.join(argv))
+            print(f"{card['num_samples']} of {card['meta']['samples_before_trim']} samples kept "
+                  f"({card['samples_forward']} forward, {card['samples_reverse']} reverse); "
+                  f"per class {card['samples_per_class']}; card {args.out}/card.json")
+            return 0
+        a, b = parse_seeds(args.seeds)
+        config = CollectConfig(levels=tuple(args.levels), seed_start=a, seed_stop=b, starts=tuple(args.starts),
+                               dagger_p=args.dagger, learner=args.learner, segment_frames=args.segment_frames,
+                               noise_steer=args.noise_steer, stride_forward=args.stride_forward,
+                               stride_reverse=args.stride_reverse, colour_jitter=args.colour_jitter,
+                               max_frames=args.max_frames, max_stop_run=args.max_stop_run, rng_seed=args.rng_seed, progress=not args.no_progress)
+        card = collect(args.out, config, command="icoil collect " + shlex.join(argv))
+    except (ILError, ValueError, OSError) as exc:
+        print(f"icoil collect: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{card['num_samples']} samples ({card['samples_forward']} forward, {card['samples_reverse']} reverse) "
+          f"from {card['episodes']} episodes; outcomes {card['meta'].get('episode_outcomes')}; "
+          f"per class {card['samples_per_class']}; card {args.out}/card.json")
     return 0
 
 

@@ -1,0 +1,141 @@
+"""The IL node: a rendered BEV in, a command and the probability vector out; start-up errors."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from keyspace import msgs, topics
+from keyspace.node import Node
+from icoil.controller_node import ControllerNode, ControllerNodeConfig, Frame
+from icoil.hsa import entropy
+from icoil.il.actions import ActionTable
+from icoil.il.collect import _rig
+from icoil.il.errors import IncompatibleModelError, ModelNotFoundError
+from icoil.il.model import ILNet, ILNetConfig, InputSpec, save_checkpoint
+from icoil.il.node import MODE_IL, MODE_STOP, ILControllerPolicy
+from icoil.perception.bev import BevTransformer
+
+
+@pytest.fixture(scope="module")
+def rendered_bev():
+    """A 160 x 160 BEV of the twin, made as `icoil perceive` makes it."""
+    from twin.scenarios import make_scenario
+    from twin.sim import TwinSim
+
+    with TwinSim() as sim:
+        sim.reset(make_scenario("normal", 5, start="close"))
+        frames = sim.render()
+    return BevTransformer(_rig(frames)).transform({n: f.rgb for n, f in frames.items()})
+
+
+@pytest.fixture(scope="module")
+def model_path(tmp_path_factory):
+    torch.manual_seed(0)
+    net = ILNet(ILNetConfig(input=InputSpec(height_px=64, width_px=64), conv_channels=(4, 8, 8),
+                            fc_features=(16, 16, 16)))
+    return save_checkpoint(tmp_path_factory.mktemp("il") / "m.pt", net, ActionTable())
+
+
+def _frame(bev_msg, stamp=50_000_000):
+    return Frame(stamp_ns=stamp, ego=(0.0, 0.0, 0.0, 0.0, None), boxes=[], task=None, bev=bev_msg)
+
+
+def test_policy_decides_on_a_rendered_bev(rendered_bev, model_path):
+    assert rendered_bev.shape == (160, 160, 3) and rendered_bev.std() > 10
+    pol = ILControllerPolicy(model_path)
+    d = pol.decide(_frame(msgs.image(rendered_bev, 50_000_000, "twin/base_link", "rgb8")))
+    p = pol.last_probabilities
+    assert d.mode == MODE_IL and p.shape == (11,) and p.min() >= 0 and abs(p.sum() - 1) < 1e-9
+    a = int(np.argmax(p))
+    want = pol.il.action_table.decode(a)
+    c = d.command
+    assert (c.throttle, c.steer, c.brake, c.reverse) == (want.throttle, want.steer, want.brake, want.reverse)
+    assert d.extra["action"] == a and d.entropy == pytest.approx(entropy(p)) and d.il_time_s > 0
+    d_bgr = pol.decide(_frame(msgs.image(rendered_bev[..., ::-1], 50_000_000, "twin/base_link", "bgr8")))
+    assert np.array_equal(pol.last_probabilities, p) and d_bgr.command == c
+
+
+def test_no_or_bad_bev_brakes(model_path):
+    pol = ILControllerPolicy(model_path)
+    d = pol.decide(_frame(None))
+    assert d.mode == MODE_STOP and d.command.brake == 1.0 and pol.no_bev == 1
+    mono = msgs.image(np.zeros((160, 160), np.uint8), 1, "x", "mono8")
+    d = pol.decide(_frame(mono))
+    assert d.mode == MODE_STOP and d.command.brake == 1.0 and pol.bad_bev == 1
+
+
+def test_missing_and_incompatible_models_fail_at_start_up(tmp_path, model_path):
+    with pytest.raises(ModelNotFoundError):
+        ILControllerPolicy(tmp_path / "missing.pt")
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a model")
+    with pytest.raises(IncompatibleModelError):
+        ILControllerPolicy(junk)
+    for path, text in ((tmp_path / "missing.pt", "no IL model"), (junk, "not a readable torch checkpoint")):
+        r = subprocess.run([sys.executable, "-m", "keyspace.cli_main", "drive", "--mode", "il", "--model", str(path)],
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode != 0 and text in r.stderr, r.stderr
+
+
+def _task():
+    P2 = msgs.T("geometry_msgs/msg/Pose2D")
+    return msgs.T("icoil_msgs/msg/ParkingTask")(
+        header=msgs.header(0, "odom"), goal=P2(x=0.25, y=-0.67, theta=math.pi / 2),
+        slot_center=P2(x=0.25, y=-0.425, theta=math.pi / 2), slot_width_m=0.5, slot_depth_m=0.75,
+        bounds_x_min=-2.5, bounds_x_max=2.5, bounds_y_min=-0.8, bounds_y_max=1.8)
+
+
+def test_il_node_on_the_key_space_publishes_command_and_probabilities(zenoh_config, rendered_bev, model_path):
+    ns = "/twin"
+    pol = ILControllerPolicy(model_path)
+    with Node("feeder", ns, config=zenoh_config) as fn, Node("il", ns, config=zenoh_config) as cn:
+        pol.attach(cn, ns)
+        ctl = ControllerNode(cn, pol, ControllerNodeConfig(namespace=ns, inputs_wait_s=1.0))
+        cmds = fn.create_subscription(topics.CONTROL_CMD.resolve(ns), topics.CONTROL_CMD.typename)
+        probs = fn.create_subscription(topics.IL_PROBABILITIES.resolve(ns), topics.IL_PROBABILITIES.typename)
+        pubs = {s: fn.create_publisher(s.resolve(ns), s.typename)
+                for s in (topics.PARKING_TASK, topics.GT_DETECTIONS, topics.BEV_IMAGE, topics.ODOM)}
+        worker = threading.Thread(target=ctl.run, daemon=True)
+        worker.start()
+        time.sleep(0.5)
+        pubs[topics.PARKING_TASK].publish(_task())
+        time.sleep(0.2)
+        got_cmd = got_p = None
+        for i in range(3):
+            stamp = (i + 1) * 50_000_000
+            pubs[topics.GT_DETECTIONS].publish(msgs.detection_array(stamp, "twin/odom", []))
+            pubs[topics.BEV_IMAGE].publish(msgs.image(rendered_bev, stamp, "twin/base_link"))
+            before_c, before_p = cmds.received, probs.received
+            pubs[topics.ODOM].publish(msgs.odometry(stamp, -1.2, 0.9, 0.0, 0.0, 0.0))
+            got_cmd, got_p = cmds.wait(5.0, after=before_c), probs.wait(5.0, after=before_p)
+            assert got_cmd is not None and got_p is not None, f"frame {i}: no output"
+        ctl.stop()
+        worker.join(5)
+    p = np.asarray(got_p[0].data, dtype=np.float64)
+    assert p.shape == (11,) and abs(p.sum() - 1) < 1e-5
+    assert got_p[0].layout.dim[0].label == "action" and got_p[1].source_time_ns == 150_000_000
+    assert msgs.stamp_ns(got_cmd[0].header) == 150_000_000 and ctl.errors == 0
+    want = pol.il.action_table.decode(int(np.argmax(p)))
+    assert got_cmd[0].reverse == want.reverse and got_cmd[0].steer == pytest.approx(want.steer)
+
+
+def test_the_shipped_model_loads_and_gives_a_distribution(rendered_bev):
+    from icoil.il.model import default_model_path, load_checkpoint
+
+    path = default_model_path()
+    assert path.is_file() and path.stat().st_size < 3_000_000
+    ckpt = load_checkpoint()
+    assert ckpt.config.input.hwc == (64, 64, 3) and ckpt.action_table.num_classes == 11
+    assert ckpt.metadata["val_accuracy"] > 0.5
+    pol = ILControllerPolicy()
+    pol.decide(_frame(msgs.image(rendered_bev, 1, "twin/base_link")))
+    p = pol.last_probabilities
+    assert p.shape == (11,) and np.all(p >= 0) and abs(p.sum() - 1) < 1e-9 and 0 <= entropy(p) <= math.log(11)
