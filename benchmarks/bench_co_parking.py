@@ -1,8 +1,9 @@
 """CO-only parking in the twin, as a user runs it: a router, one `icoil drive --mode co`
-process and one `icoil twin --episodes N --lockstep` process (measured compute latency).
+process and one `icoil twin --episodes N --lockstep` process (measured compute latency),
+started by icoil.evaluation.runner exactly as `icoil bench` starts them.
 
     python benchmarks/bench_co_parking.py [--levels easy normal] [--episodes 50] [--seed 1000]
-                                          [--boxes ground-truth|perception] [--cameras]
+                                          [--boxes ground-truth|perception]
 
 Prints the machine, then per level: episodes, success rate, collisions, timeouts, parking
 time mean/max/min over successes, and the CO solve time from the controller's log.
@@ -12,50 +13,21 @@ Evaluation seeds start at 1000 by default; tuning uses seeds below 1000.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
-import socket
 import statistics
-import subprocess
 import sys
-import tempfile
 import time
-from pathlib import Path
 
 
-def icoil(*args: str, **kw) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "keyspace.cli_main", *args], **kw)
+def run_level(level: str, episodes: int, seed: int, boxes: str) -> list[dict]:
+    """One chunk through icoil.evaluation.runner: the same processes `icoil bench` starts."""
+    from icoil.evaluation.runner import ChunkTask, run_chunk
 
-
-def run_level(level: str, episodes: int, seed: int, boxes: str, cameras: bool, out: Path) -> list[dict]:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        ep = f"tcp/127.0.0.1:{s.getsockname()[1]}"
-    router = icoil("router", "--listen", ep, stdout=subprocess.DEVNULL)
-    procs = [router]
-    try:
-        time.sleep(1.0)
-        if boxes == "perception":
-            procs.append(icoil("perceive", "--ns", "/twin", "--connect", ep))
-        procs.append(icoil("drive", "--mode", "co", "--boxes", boxes, "--connect", ep, stderr=subprocess.DEVNULL))
-        time.sleep(1.0)
-        rec = out / f"{level}.json"
-        args = ["twin", "--level", level, "--seed", str(seed), "--episodes", str(episodes), "--lockstep",
-                "--command-wait", "5", "--connect", ep, "--out", str(rec)]
-        if not cameras and boxes != "perception":
-            args.append("--no-cameras")
-        twin = icoil(*args, stderr=subprocess.DEVNULL)
-        twin.wait()
-        data = json.loads(rec.read_text())
-        return data if isinstance(data, list) else [data]
-    finally:
-        for p in reversed(procs):
-            p.terminate()
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+    r = run_chunk(ChunkTask(method="co", level=level, seeds=tuple(range(seed, seed + episodes)), boxes=boxes))
+    if r.error:
+        raise RuntimeError(r.error)
+    return r.records
 
 
 def main() -> int:
@@ -64,19 +36,15 @@ def main() -> int:
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--seed", type=int, default=1000)
     ap.add_argument("--boxes", default="ground-truth", choices=("ground-truth", "perception"))
-    ap.add_argument("--cameras", action="store_true", help="render the cameras too (slower)")
-    ap.add_argument("--out", help="folder for the episode records (default: a temporary one)")
     args = ap.parse_args()
     print(f"machine: {platform.platform()} | {platform.processor() or platform.machine()} | "
           f"cpus {os.cpu_count()} | python {platform.python_version()}")
-    out = Path(args.out or tempfile.mkdtemp(prefix="co_parking_"))
-    out.mkdir(parents=True, exist_ok=True)
-    print(f"CO-only, boxes from {args.boxes}, seeds {args.seed}..{args.seed + args.episodes - 1}, records in {out}")
+    print(f"CO-only, boxes from {args.boxes}, seeds {args.seed}..{args.seed + args.episodes - 1}")
     print(f"{'level':<8} {'episodes':>8} {'success':>8} {'collisions':>10} {'timeouts':>8} "
           f"{'time mean':>9} {'max':>6} {'min':>6}  wall")
     for level in args.levels:
         t0 = time.perf_counter()
-        recs = run_level(level, args.episodes, args.seed, args.boxes, args.cameras, out)
+        recs = run_level(level, args.episodes, args.seed, args.boxes)
         wall = time.perf_counter() - t0
         ok = [r["parking_time_s"] for r in recs if r["outcome"] == "success"]
         col = sum(r["outcome"] == "collision" for r in recs)
