@@ -201,9 +201,6 @@ class StampBuffer:
                 self._cond.wait(min(0.02, max(0.0, deadline - time.monotonic())))
 
 
-_ByStamp = StampBuffer
-
-
 class ControllerNode:
     """Runs a :class:`Policy` on a :class:`Node`; ``run()`` until ``stop()``."""
 
