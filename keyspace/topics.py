@@ -29,12 +29,13 @@ class TopicSpec:
     qos: QosProfile = DEFAULT_QOS
     description: str = ""
 
-    def resolve(self, namespace: str = TWIN_NS, camera: str | None = None) -> str:
+    def resolve(self, namespace: str = TWIN_NS, camera: str | None = None, object_id: str | None = None) -> str:
         name = self.name
-        if "{camera}" in name:
-            if camera is None:
-                raise ValueError(f"topic {self.name} needs a camera name")
-            name = name.replace("{camera}", camera)
+        for key, value in (("{camera}", camera), ("{object}", object_id)):
+            if key in name:
+                if value is None:
+                    raise ValueError(f"topic {self.name} needs a value for {key}")
+                name = name.replace(key, value)
         return join(validate_namespace(namespace), name)
 
 
@@ -61,6 +62,10 @@ GT_DETECTIONS = TopicSpec(
     name="ground_truth/detections", typename="vision_msgs/msg/Detection2DArray", rate="per frame",
     producer="twin", consumers="CO (--boxes ground-truth), perception scoring",
     description="the twin's obstacle boxes, in the same form as perception/detections")
+GT_OBJECT_ODOM = TopicSpec(
+    name="ground_truth/objects/{object}/odom", typename="nav_msgs/msg/Odometry", rate="per frame",
+    producer="twin", consumers="scoring, recorder",
+    description="true pose and velocity of each obstacle (object ids obj1, obj2, ...)")
 GT_SEGMENTATION = TopicSpec(
     name="ground_truth/camera/{camera}/segmentation", typename="sensor_msgs/msg/Image",
     rate="per frame", producer="twin", consumers="perception scoring", qos=SENSOR_QOS,
@@ -120,7 +125,7 @@ DIAGNOSTICS = TopicSpec(
 
 ALL: tuple[TopicSpec, ...] = (
     CAMERA_IMAGE, CAMERA_INFO, BEV_IMAGE, DETECTIONS, MARKERS, GT_DETECTIONS, GT_SEGMENTATION,
-    ODOM, CONTROL_CMD, CONTROL_ENABLE, ICOIL_STATUS, IL_PROBABILITIES, PLAN, PARKING_TASK,
+    GT_OBJECT_ODOM, ODOM, CONTROL_CMD, CONTROL_ENABLE, ICOIL_STATUS, IL_PROBABILITIES, PLAN, PARKING_TASK,
     EPISODE_STATUS, VEHICLE_STATUS, CAN_RX, CAN_TX, CLOCK, TF, TF_STATIC, DIAGNOSTICS,
 )
 

@@ -130,6 +130,7 @@ class TwinNode:
         self.p_task = pub(topics.PARKING_TASK.resolve(ns), topics.PARKING_TASK.typename)
         self.p_diag = pub(topics.DIAGNOSTICS.resolve(ns), topics.DIAGNOSTICS.typename)
         self.p_odom = pub(topics.ODOM.resolve(ns), topics.ODOM.typename)
+        self.p_objects: dict = {}  # object id -> publisher of its true odometry, made on first sight
         self.s_cmd = node.create_subscription(topics.CONTROL_CMD.resolve(ns), topics.CONTROL_CMD.typename,
                                               self.inbox.on_message)
         self._prefix = ns.strip("/").replace("/", "_")
@@ -147,6 +148,15 @@ class TwinNode:
         if self.p_images and frame % cfg.camera_every_n_frames == 0:
             for name, cam in sim.render().items():
                 self._publish_camera(cam, now)
+        for o in sim.objects(include_walls=False):  # the truth, always exact (boxes may be noisy)
+            pub = self.p_objects.get(o.object_id)
+            if pub is None:
+                pub = self.p_objects[o.object_id] = self.node.create_publisher(
+                    topics.GT_OBJECT_ODOM.resolve(cfg.namespace, object_id=f"obj{o.object_id}"),
+                    topics.GT_OBJECT_ODOM.typename)
+            speed = math.hypot(o.vx_mps, o.vy_mps)
+            pub.publish(msgs.odometry(now, o.x_m, o.y_m, o.yaw_rad, speed, 0.0, self.frame_id("odom"),
+                                      self.frame_id(f"obj{o.object_id}")), now)
         boxes = sim.detections()
         self.p_gt.publish(msgs.detection_array(now, self.frame_id("odom"), [
             msgs.detection(now, self.frame_id("odom"), b.x_m, b.y_m, b.yaw_rad, b.length_m, b.width_m,

@@ -141,8 +141,8 @@ def test_frame_topics_and_camera_info(zenoh_config):
     with Node("viewer", "/twin", config=zenoh_config) as vn:
         for spec, cam in ((topics.CAMERA_IMAGE, "front"), (topics.CAMERA_INFO, "rear"), (topics.GT_DETECTIONS, None),
                           (topics.PARKING_TASK, None), (topics.EPISODE_STATUS, None), (topics.TF_STATIC, None),
-                          (topics.CLOCK, None)):
-            vn.create_subscription(spec.resolve("/twin", cam), spec.typename,
+                          (topics.CLOCK, None), (topics.GT_OBJECT_ODOM, None)):
+            vn.create_subscription(spec.resolve("/twin", cam, object_id="obj1"), spec.typename,
                                    lambda m, i, n=spec.name: got.setdefault(n, m))
         record, _, _ = run(zenoh_config, drive, timeout_s=0.3, cameras=True)
         time.sleep(0.3)
@@ -156,6 +156,8 @@ def test_frame_topics_and_camera_info(zenoh_config):
     tf = got[topics.TF_STATIC.name]
     assert {t.child_frame_id for t in tf.transforms} == {f"twin/{c}_optical" for c in topics.CAMERAS}
     assert got[topics.EPISODE_STATUS.name].level == "easy"
+    truth = got[topics.GT_OBJECT_ODOM.name]
+    assert truth.header.frame_id == "twin/odom" and truth.child_frame_id.startswith("twin/obj")
 
 
 def test_icoil_twin_cli_writes_the_record(tmp_path, peer_env):
