@@ -135,7 +135,7 @@ def assemble_frame(odom, task, boxes_msg, exact: bool, bev, estimator: BoxVeloci
     if boxes_msg is None:
         return Decision(command=BRAKE, mode=2, detail="no boxes yet")
     x, y, yaw, v, _ = msgs.odometry_state(odom)
-    boxes = estimator.update(boxes_msg)
+    boxes = estimator.update(boxes_msg, ego_xy=(x, y))
     return Frame(stamp_ns=stamp, ego=(x, y, yaw, v, None), boxes=boxes, task=task, bev=bev,
                  boxes_fresh=exact)
 

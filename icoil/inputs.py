@@ -7,6 +7,7 @@ velocity field, so velocities are estimated here from the track ids across frame
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass
@@ -21,6 +22,8 @@ log = logging.getLogger(__name__)
 
 #: Classes that are not obstacles to avoid (the walls are handled as the lot bounds).
 IGNORED_CLASSES = frozenset({"wall"})
+#: Classes that move on their own (held in the blind spot when they vanish next to the car).
+MOVING_CLASSES = frozenset({"pedestrian", "cyclist"})
 
 
 @dataclass
@@ -41,16 +44,52 @@ class BoxVelocityEstimator:
     for it, so a bad message never makes an obstacle vanish. ``alpha`` smooths velocities.
     """
 
-    def __init__(self, alpha: float = 0.5, max_age_s: float = 1.0):
+    def __init__(self, alpha: float = 0.5, max_age_s: float = 1.0, blind_zone_m: float = 0.6,
+                 blind_hold_s: float = 3.0, reappear_m: float = 0.15):
         self.alpha, self.max_age_ns = alpha, int(max_age_s * 1e9)
+        self.blind_zone_m, self.blind_hold_ns, self.reappear_m = blind_zone_m, int(blind_hold_s * 1e9), reappear_m
         self.tracks: dict[str, _Track] = {}
+        self.held: dict[str, tuple[int, Box]] = {}  # id -> (time it vanished, its last box, at rest)
+        self._released: set[str] = set()  # held, then let go: not held again until seen again
         self.invalid = 0
+        self.held_total = 0
         self._warn = RateLimitedLog(log, 2.0)
 
     def reset(self) -> None:
         self.tracks.clear()
+        self.held.clear()
+        self._released.clear()
 
-    def update(self, msg) -> list[Box]:
+    def update(self, msg, ego_xy: tuple[float, float] | None = None) -> list[Box]:
+        """Boxes of ``msg``; with ``ego_xy``, a moving obstacle that vanishes within
+        ``blind_zone_m`` of the car (a pedestrian in the cameras' blind spot beside the bumper)
+        is held where it was last seen, at rest, for ``blind_hold_s``, or until a detection of
+        its class reappears within ``reappear_m``: an obstacle the car can no longer see is not
+        an obstacle that went away."""
+        out = self._update(msg)
+        if ego_xy is None:
+            return out
+        t_ns = msgs.stamp_ns(msg.header)
+        seen = {b.id for b in out}
+        self._released -= seen
+        for oid, tr in self.tracks.items():
+            if (oid not in seen and oid not in self.held and oid not in self._released
+                    and tr.box is not None and tr.t_ns < t_ns
+                    and tr.box.kind in MOVING_CLASSES
+                    and math.hypot(tr.box.x - ego_xy[0], tr.box.y - ego_xy[1]) <= self.blind_zone_m):
+                self.held[oid] = (t_ns, dataclasses.replace(tr.box, vx=0.0, vy=0.0))
+                self.held_total += 1
+        for oid, (since, box) in list(self.held.items()):
+            back = oid in seen or any(b.kind == box.kind and math.hypot(b.x - box.x, b.y - box.y) <= self.reappear_m
+                                      for b in out)
+            if back or t_ns - since > self.blind_hold_ns or t_ns < since:
+                del self.held[oid]
+                self._released.add(oid)
+            else:
+                out.append(box)
+        return out
+
+    def _update(self, msg) -> list[Box]:
         t_ns = msgs.stamp_ns(msg.header)
         out: list[Box] = []
         for i, det in enumerate(msg.detections):
