@@ -61,6 +61,7 @@ def main(argv: list[str] | None = None) -> int:
                 from replay.record import Recorder
                 recorder = Recorder(rec_node.session, mcap, domain_id=cfg.domain_id)
             procs = []
+            twin_rc = None
             try:
                 if args.boxes == "perception":
                     procs.append(_spawn(["perceive", "--ns", ns, *zargs]))
