@@ -102,6 +102,22 @@ EPISODE_STATUS = TopicSpec(
 VEHICLE_STATUS = TopicSpec(
     name="vehicle/status", typename="icoil_msgs/msg/VehicleStatus", rate="20-50 Hz",
     producer="twin or bridge", consumers="controller, recorder")
+INITIAL_POSE = TopicSpec(
+    name="initialpose", typename="geometry_msgs/msg/PoseWithCovarianceStamped", rate="on demand",
+    producer="operator (rviz 2D pose estimate) or the twin in plant mode", consumers="bridge",
+    description="resets the bridge's wheel odometry to this pose of base_link in odom")
+BATTERY = TopicSpec(
+    name="vehicle/battery", typename="sensor_msgs/msg/BatteryState", rate="2 Hz",
+    producer="bridge", consumers="operators, recorder")
+PLANT_ACTUATION = TopicSpec(
+    name="plant/actuation", typename="ackermann_msgs/msg/AckermannDriveStamped", rate="50 Hz",
+    producer="ECU emulator (--plant twin)", consumers="twin (--plant)",
+    description="target speed (m/s, signed), |acceleration| toward it (m/s^2), bicycle "
+                "steering angle (rad, CCW+) and its rate")
+PLANT_STATE = TopicSpec(
+    name="plant/state", typename="icoil_msgs/msg/VehicleStatus", rate="per twin frame (20 Hz)",
+    producer="twin (--plant)", consumers="ECU emulator (--plant twin)",
+    description="the twin car's true speed, steering angle and gear")
 CAN_RX = TopicSpec(
     name="can/rx", typename="can_msgs/msg/Frame", rate="as received",
     producer="bridge", consumers="recorder, CAN replay", description="raw frames read from the bus")
@@ -126,7 +142,7 @@ DIAGNOSTICS = TopicSpec(
 ALL: tuple[TopicSpec, ...] = (
     CAMERA_IMAGE, CAMERA_INFO, BEV_IMAGE, DETECTIONS, MARKERS, GT_DETECTIONS, GT_SEGMENTATION,
     GT_OBJECT_ODOM, ODOM, CONTROL_CMD, CONTROL_ENABLE, ICOIL_STATUS, IL_PROBABILITIES, PLAN, PARKING_TASK,
-    EPISODE_STATUS, VEHICLE_STATUS, CAN_RX, CAN_TX, CLOCK, TF, TF_STATIC, DIAGNOSTICS,
+    EPISODE_STATUS, VEHICLE_STATUS, CAN_RX, CAN_TX, INITIAL_POSE, BATTERY, PLANT_ACTUATION, PLANT_STATE, CLOCK, TF, TF_STATIC, DIAGNOSTICS,
 )
 
 #: The surround camera set (parking systems use four).

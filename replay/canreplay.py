@@ -126,7 +126,7 @@ class _Capture:
 def replay_can(rec: Recording, cfg: CanReplayConfig = CanReplayConfig()) -> CanReplayResult:
     """Replay ``<ns>/can/rx`` into a fresh BridgeCore; diff ``<ns>/odom`` and ``<ns>/vehicle/status``."""
     from vehicle_bridge.bridge import BridgeConfig, BridgeCore
-    from vehicle_bridge.topics import INITIAL_POSE
+    from keyspace.topics import INITIAL_POSE
 
     ns = cfg.namespace
     rx_t, odom_t = topics.CAN_RX.resolve(ns), topics.ODOM.resolve(ns)

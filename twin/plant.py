@@ -31,23 +31,13 @@ import time
 
 from keyspace import msgs, topics
 from keyspace.node import MessageInfo, Node
-from keyspace.topics import TopicSpec
 
 from twin.node import TwinNode, TwinNodeConfig
 from twin.sim import TwinSim
 
 log = logging.getLogger(__name__)
 
-# Same names as vehicle_bridge/topics.py (twin does not import vehicle_bridge; a test compares).
-PLANT_ACTUATION = TopicSpec(
-    name="plant/actuation", typename="ackermann_msgs/msg/AckermannDriveStamped", rate="50 Hz",
-    producer="ECU emulator (--plant twin)", consumers="twin (--plant)")
-PLANT_STATE = TopicSpec(
-    name="plant/state", typename="icoil_msgs/msg/VehicleStatus", rate="per twin frame (20 Hz)",
-    producer="twin (--plant)", consumers="ECU emulator (--plant twin)")
-INITIAL_POSE = TopicSpec(
-    name="initialpose", typename="geometry_msgs/msg/PoseWithCovarianceStamped", rate="on demand",
-    producer="twin (--plant)", consumers="bridge")
+PLANT_ACTUATION, PLANT_STATE, INITIAL_POSE = topics.PLANT_ACTUATION, topics.PLANT_STATE, topics.INITIAL_POSE
 
 
 def drive_to_command(speed_mps: float, accel_mps2: float, steer_rad: float, reverse: bool, *,

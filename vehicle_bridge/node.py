@@ -39,7 +39,7 @@ from .bridge import BridgeConfig, BridgeCore, VehicleState
 from .codec import CanFrame
 from .runner import BridgeRunner
 from .safety import GateState, StopReason
-from .topics import BATTERY, INITIAL_POSE
+from keyspace.topics import BATTERY, INITIAL_POSE
 
 log = logging.getLogger(__name__)
 

@@ -34,7 +34,7 @@ from keyspace.node import MessageInfo, Node
 
 from .ecu_safety import Actuation
 from .plant import Plant, PlantState, PowertrainConfig
-from .topics import PLANT_ACTUATION, PLANT_STATE
+from keyspace.topics import PLANT_ACTUATION, PLANT_STATE
 
 log = logging.getLogger(__name__)
 

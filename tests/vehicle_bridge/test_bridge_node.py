@@ -22,7 +22,7 @@ from vehicle_bridge import BridgeConfig, BusConfig, EcuCore, EcuRunner, GateConf
 from vehicle_bridge.node import BridgeNode, BridgeNodeConfig, TappedBridgeCore
 from vehicle_bridge.runner import BridgeRunner
 from vehicle_bridge.safety import GateState, StopReason
-from vehicle_bridge.topics import INITIAL_POSE
+from keyspace.topics import INITIAL_POSE
 
 NS = "/car"
 ROOT = Path(__file__).resolve().parents[2]

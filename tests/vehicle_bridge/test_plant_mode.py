@@ -20,19 +20,12 @@ from twin.plant import PlantTwinNode, drive_to_command
 from twin.scenarios import make_scenario
 from twin.sim import TwinSim
 from vehicle_bridge import BridgeConfig, BusConfig, EcuCore, EcuRunner
-from vehicle_bridge import topics as vb_topics
 from vehicle_bridge.ecu_safety import Actuation
 from vehicle_bridge.node import BridgeNode, BridgeNodeConfig
 from vehicle_bridge.runner import BridgeRunner
 from vehicle_bridge.twin_plant import KeyspacePlant, actuation_to_drive
 
 NS = "/car"
-
-
-def test_both_sides_spell_the_plant_topics_alike():
-    for name in ("PLANT_ACTUATION", "PLANT_STATE", "INITIAL_POSE"):
-        a, b = getattr(vb_topics, name), getattr(twin_plant, name)
-        assert (a.name, a.typename) == (b.name, b.typename)
 
 
 @pytest.mark.parametrize("act, expect", [
