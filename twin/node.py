@@ -142,11 +142,16 @@ class TwinNode:
         return f"{self._prefix}/{name}" if self._prefix else name
 
     def publish_frame(self, status) -> None:
+        self.publish_world(status)
+        self.publish_vehicle()
+
+    def publish_world(self, status) -> None:
+        """Everything but the ego's own state: clock, cameras, ground truth, episode, task."""
         sim, cfg, now = self.sim, self.config, self.sim.sim_time_ns
         frame = sim.frame_index
         self.p_clock.publish(msgs.clock(now), now)
         if self.p_images and frame % cfg.camera_every_n_frames == 0:
-            for name, cam in sim.render().items():
+            for cam in sim.render().values():
                 self._publish_camera(cam, now)
         for o in sim.objects(include_walls=False):  # the truth, always exact (boxes may be noisy)
             pub = self.p_objects.get(o.object_id)
@@ -157,14 +162,10 @@ class TwinNode:
             speed = math.hypot(o.vx_mps, o.vy_mps)
             pub.publish(msgs.odometry(now, o.x_m, o.y_m, o.yaw_rad, speed, 0.0, self.frame_id("odom"),
                                       self.frame_id(f"obj{o.object_id}")), now)
-        boxes = sim.detections()
-        self.p_gt.publish(msgs.detection_array(now, self.frame_id("odom"), [
-            msgs.detection(now, self.frame_id("odom"), b.x_m, b.y_m, b.yaw_rad, b.length_m, b.width_m,
-                           b.kind, 1.0, str(b.object_id)) for b in boxes]), now)
-        ego = sim.ego_state()
-        self.p_tf.publish(self._tf([(self.frame_id("odom"), self.frame_id("base_link"),
-                                     _pose_matrix(ego.x_m, ego.y_m, ego.yaw_rad))], now), now)
-        self.p_vehicle.publish(self._vehicle_status(ego, now), now)
+        odom = self.frame_id("odom")
+        self.p_gt.publish(msgs.detection_array(now, odom, [
+            msgs.detection(now, odom, b.x_m, b.y_m, b.yaw_rad, b.length_m, b.width_m, b.kind, 1.0,
+                           str(b.object_id)) for b in sim.detections()]), now)
         self.p_episode.publish(self._episode_status(status, now), now)
         if frame % cfg.task_period_frames == 0:
             self.p_task.publish(self._task(now), now)
@@ -173,6 +174,13 @@ class TwinNode:
                     (self.frame_id("base_link"), self.frame_id(f"{m.name}_optical"), T)
                     for m, T in self._camera_extrinsics()], now), now)
             self.p_diag.publish(self._diagnostics(now), now)
+
+    def publish_vehicle(self) -> None:
+        """The ego's state as the car would report it: tf, vehicle status, and odometry last."""
+        now, ego = self.sim.sim_time_ns, self.sim.ego_state()
+        self.p_tf.publish(self._tf([(self.frame_id("odom"), self.frame_id("base_link"),
+                                     _pose_matrix(ego.x_m, ego.y_m, ego.yaw_rad))], now), now)
+        self.p_vehicle.publish(self._vehicle_status(ego, now), now)
         self.p_odom.publish(msgs.odometry(now, ego.x_m, ego.y_m, ego.yaw_rad, ego.speed_mps, ego.yaw_rate_radps,
                                           self.frame_id("odom"), self.frame_id("base_link")), now)
 

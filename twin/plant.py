@@ -90,8 +90,9 @@ class PlantTwinNode(TwinNode):
         self.inbox.on_message(msgs.vehicle_control(msgs.stamp_ns(msg.header), **fields), info)
 
     def publish_frame(self, status) -> None:
-        """As TwinNode.publish_frame, less odom and the odom -> base_link tf, plus the plant state."""
-        sim, cfg, now = self.sim, self.config, self.sim.sim_time_ns
+        """The plant state (and the initial pose), then the world; the ego's odometry, tf and
+        vehicle status are the bridge's to publish from CAN feedback."""
+        sim, now = self.sim, self.sim.sim_time_ns
         frame = sim.frame_index
         ego = sim.ego_state()
         self.p_state.publish(self._plant_state(ego, now), now)
@@ -101,23 +102,7 @@ class PlantTwinNode(TwinNode):
                                   pose=msgs.T("geometry_msgs/msg/PoseWithCovariance")(
                                       pose=msgs.pose(ego.x_m, ego.y_m, ego.yaw_rad),
                                       covariance=_zeros36())), now)
-        self.p_clock.publish(msgs.clock(now), now)
-        if self.p_images and frame % cfg.camera_every_n_frames == 0:
-            for cam in sim.render().values():
-                self._publish_camera(cam, now)
-        boxes = sim.detections()
-        odom = self.frame_id("odom")
-        self.p_gt.publish(msgs.detection_array(now, odom, [
-            msgs.detection(now, odom, b.x_m, b.y_m, b.yaw_rad, b.length_m, b.width_m, b.kind, 1.0,
-                           str(b.object_id)) for b in boxes]), now)
-        self.p_episode.publish(self._episode_status(status, now), now)
-        if frame % cfg.task_period_frames == 0:
-            self.p_task.publish(self._task(now), now)
-            if self.p_images:
-                self.p_tf_static.publish(self._tf([
-                    (self.frame_id("base_link"), self.frame_id(f"{m.name}_optical"), T)
-                    for m, T in self._camera_extrinsics()], now), now)
-            self.p_diag.publish(self._diagnostics(now), now)
+        self.publish_world(status)  # not publish_vehicle: odometry comes from the bridge
 
     def _plant_state(self, ego, now: int):
         VS = msgs.T("icoil_msgs/msg/VehicleStatus")
