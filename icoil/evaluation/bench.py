@@ -41,7 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 2) // 2),
                    help="parallel tasks on this machine (default: half the cores)")
     p.add_argument("--cluster", metavar="ADDRESS",
-                   help="run the tasks on Ray: ray://HOST:PORT, or 'local' for a Ray instance started here")
+                   help="run the tasks on Ray: HOST:PORT (a cluster's GCS address, from a cluster node), "
+                        "ray://HOST:PORT (Ray Client, from outside), or 'local' for a Ray instance started here")
     p.add_argument("--no-sensitivity", action="store_true", help="skip the Fig. 8 sweep")
     p.add_argument("--out", default="out/bench", help="output folder (default out/bench)")
     add_log_args(p)
