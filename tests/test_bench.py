@@ -5,8 +5,10 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -44,29 +46,64 @@ def ray_logs(tmp: Path) -> str:
     return "\n".join(parts)[-4000:]
 
 
-def test_bench_on_a_ray_cluster(tmp_path):
-    """A driver joins a running cluster at its GCS address (how a job on a cluster node runs).
-
-    `ray://` (Ray Client) goes through the same ray.init(address=...) call, but its proxy starts
-    a per-client server process that may take minutes on a loaded 2-core machine, so CI tests the
-    direct driver connection."""
+@pytest.fixture
+def ray_head():
+    """A one-node Ray cluster started with `ray start --head`; yields (ray executable, GCS port, temp dir)."""
     pytest.importorskip("ray", reason="the cluster extra (ray[client]) is not installed")
     ray = shutil.which("ray", path=str(Path(sys.executable).parent))
-    gcs = free_port()
+    gcs, proxy = free_port(), free_port()
     import tempfile
     tmp = Path(tempfile.mkdtemp(prefix="ray", dir="/tmp"))  # Ray's socket paths must stay short
-    start = subprocess.run([ray, "start", "--head", f"--port={gcs}", "--num-cpus=2", "--include-dashboard=false",
-                            f"--temp-dir={tmp}", "--disable-usage-stats"],
+    start = subprocess.run([ray, "start", "--head", f"--port={gcs}", f"--ray-client-server-port={proxy}",
+                            "--num-cpus=2", "--include-dashboard=false", f"--temp-dir={tmp}", "--disable-usage-stats"],
                            capture_output=True, text=True, timeout=180)
     try:
         assert start.returncode == 0, start.stderr[-2000:] + ray_logs(tmp)
-        out = tmp_path / "bench"
-        proc = subprocess.run([*ICOIL, "bench", "--cluster", f"127.0.0.1:{gcs}", "--methods", "co",
-                               "--levels", "easy", "--episodes", "1", "--boxes", "ground-truth", "--no-sensitivity",
-                               "--out", str(out)], capture_output=True, text=True, timeout=600)
-        assert proc.returncode == 0, proc.stdout + proc.stderr[-3000:] + ray_logs(tmp)
-        assert f"Ray at 127.0.0.1:{gcs}" in proc.stdout
-        check_outputs(out, 1)
+        yield ray, gcs, tmp
     finally:
         subprocess.run([ray, "stop", "--force"], capture_output=True, timeout=120)
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def run_bench_on(address: str, out: Path, tmp: Path) -> None:
+    proc = subprocess.run([*ICOIL, "bench", "--cluster", address, "--methods", "co",
+                           "--levels", "easy", "--episodes", "1", "--boxes", "ground-truth", "--no-sensitivity",
+                           "--out", str(out)], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr[-3000:] + ray_logs(tmp)
+    assert f"Ray at {address}" in proc.stdout
+    check_outputs(out, 1)
+
+
+def test_bench_as_a_driver_on_a_ray_cluster(tmp_path, ray_head):
+    """A driver joins a running cluster at its GCS address (how a job on a cluster node runs)."""
+    _, gcs, tmp = ray_head
+    run_bench_on(f"127.0.0.1:{gcs}", tmp_path / "bench", tmp)
+
+
+def test_bench_through_ray_client(tmp_path, ray_head):
+    """`--cluster ray://HOST:PORT` through a Ray Client server.
+
+    The server runs in Ray's single-process ("legacy") mode: the proxy that `ray start --head`
+    starts spawns one server process per client, which took over 3 minutes and then failed in a
+    CI run on a loaded 2-core machine. The client side, the protocol and the bench code are the same."""
+    _, gcs, tmp = ray_head
+    port = free_port()
+    server = subprocess.Popen([sys.executable, "-m", "ray.util.client.server", "--mode", "legacy",
+                               "--address", f"127.0.0.1:{gcs}", "--host", "127.0.0.1", "--port", str(port)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and server.poll() is None:
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", port)) == 0:
+                    break
+            time.sleep(0.2)
+        assert server.poll() is None, server.stderr.read()[-2000:]
+        run_bench_on(f"ray://127.0.0.1:{port}", tmp_path / "bench", tmp)
+    finally:
+        server.terminate()
+        try:
+            server.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            server.kill()
+            server.wait()
