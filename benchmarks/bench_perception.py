@@ -7,15 +7,18 @@ centre at most 2 m from the ego footprint rectangle:
 - precision / recall at oriented BEV IoU >= 0.5 (same class, one-to-one),
 - centre error (cm, median / p95) of each object to the nearest same-class box within 0.5 m,
 for the raw per-frame detections (h) and for the tracker's output (what the node publishes).
-Latency of g (BEV) and h (detection + tracking) per frame, p50 / p99.
+h gets the tracker's predictions as hints, as the node runs it. Latency of g (BEV) and h
+(prediction + detection + tracking) per frame, p50 / p99, and the load average (the machine
+is shared: latency figures depend on it).
 
-    .venv/bin/python benchmarks/bench_perception.py [--frames 200] [--levels easy normal hard]
+    .venv/bin/python benchmarks/bench_perception.py [--frames 200] [--levels easy normal hard] [--seed 0]
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import platform
 import time
 
@@ -92,11 +95,11 @@ class Scores:
                 f" | all visible: precision {p(self.tp, self.fp):.3f} recall {p(self.tp, self.fn):.3f} (n={self.tp + self.fn})")
 
 
-def run_level(level: str, frames: int, episode_frames: int) -> dict:
+def run_level(level: str, frames: int, episode_frames: int, seed0: int = 0) -> dict:
     raw, tracked = Scores(), Scores()
     t_g, t_h = [], []
     cfg = TwinConfig()
-    n, seed = 0, 0
+    n, seed = 0, seed0
     with TwinSim(cfg) as sim:
         bev_t = det = None
         while n < frames:
@@ -115,7 +118,7 @@ def run_level(level: str, frames: int, episode_frames: int) -> dict:
                 t0 = time.perf_counter()
                 bev_t.transform(imgs)
                 t1 = time.perf_counter()
-                ds = det.detect(imgs, pose)
+                ds = det.detect(imgs, pose, tracker.predict(sim.sim_time_ns))  # as the node does
                 tracks = tracker.update(sim.sim_time_ns, ds)
                 t2 = time.perf_counter()
                 t_g.append(t1 - t0)
@@ -134,7 +137,7 @@ def run_level(level: str, frames: int, episode_frames: int) -> dict:
                 if sim.step().outcome is not None:
                     break
             seed += 1
-    return {"raw": raw, "tracked": tracked, "g": np.array(t_g) * 1e3, "h": np.array(t_h) * 1e3, "episodes": seed,
+    return {"raw": raw, "tracked": tracked, "g": np.array(t_g) * 1e3, "h": np.array(t_h) * 1e3, "episodes": seed - seed0,
             "frames": n}
 
 
@@ -143,15 +146,17 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=200, help="frames per level (default 200)")
     ap.add_argument("--episode-frames", type=int, default=50, help="frames per episode before the next seed")
     ap.add_argument("--levels", nargs="+", default=["easy", "normal", "hard"])
+    ap.add_argument("--seed", type=int, default=0, help="first scenario seed (default 0; 100 = the held-out check)")
     args = ap.parse_args()
-    print(f"machine: {platform.platform()} | {platform.processor() or platform.machine()} | python "
-          f"{platform.python_version()}")
+    print(f"machine: {platform.platform()} | {platform.processor() or platform.machine()} | {os.cpu_count()} cpus | "
+          f"python {platform.python_version()} | load average at start {os.getloadavg()[0]:.2f}")
     for level in args.levels:
-        r = run_level(level, args.frames, args.episode_frames)
+        r = run_level(level, args.frames, args.episode_frames, args.seed)
         g, h = r["g"], r["h"]
-        print(f"{level}: {r['frames']} frames, {r['episodes']} episodes")
+        print(f"{level}: {r['frames']} frames, {r['episodes']} episodes from seed {args.seed}")
         print(r["raw"].line("detector"))
         print(r["tracked"].line("tracked"))
+        print(f"  load average (1 / 5 / 15 min) at the end: {' / '.join(f'{x:.2f}' for x in os.getloadavg())}")
         print(f"  latency g p50 {np.median(g):.2f} ms p99 {np.percentile(g, 99):.2f} ms | h p50 {np.median(h):.2f} ms "
               f"p99 {np.percentile(h, 99):.2f} ms | g+h p50 {np.median(g + h):.2f} ms p99 {np.percentile(g + h, 99):.2f} ms")
     return 0

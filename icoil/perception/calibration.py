@@ -42,6 +42,7 @@ class CameraCalibration:
             raise CalibrationError(f"camera {self.name}: T_base_cam rotation is not orthonormal")
         object.__setattr__(self, "K", K)
         object.__setattr__(self, "T_base_cam", T)
+        object.__setattr__(self, "_ray_matrix", (R @ np.linalg.inv(K)).T)  # pixel (u, v, 1) -> ray, cached
 
     @property
     def origin_m(self) -> np.ndarray:
@@ -50,9 +51,12 @@ class CameraCalibration:
 
     def rays(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Unnormalised ray directions in base_link (N x 3) through pixel coordinates (u, v)."""
-        Kinv = np.linalg.inv(self.K)
-        pix = np.stack([np.asarray(u, float), np.asarray(v, float), np.ones(np.shape(u))], axis=-1)
-        return pix @ (self.T_base_cam[:3, :3] @ Kinv).T
+        M = self.__dict__.get("_ray_matrix")
+        if M is None:  # an instance restored without __post_init__ (pickle)
+            M = (self.T_base_cam[:3, :3] @ np.linalg.inv(self.K)).T
+            object.__setattr__(self, "_ray_matrix", M)
+        u, v = np.asarray(u, float), np.asarray(v, float)
+        return u[..., None] * M[0] + v[..., None] * M[1] + M[2]
 
     def same_as(self, other: "CameraCalibration | None") -> bool:
         return (other is not None and other.name == self.name and other.width_px == self.width_px

@@ -10,19 +10,21 @@ Method (docs/perception.md):
    The contact points are accurate (the camera is 0.22 m above them); the top points constrain
    the far side and the sides, with less depth precision.
 3. The points of all four cameras are clustered per class on a 2.5 cm grid.
-4. Each cluster gets a box of the class's known size: yaw from the minimum-area rectangle of
-   the contact points; along each box axis the centre sits half a size behind the face the
+4. Each cluster gets a box of the class's known size (fits.py): yaw by L-shape fitting of the
+   contact points; along each box axis the centre sits half a size behind the face the
    camera sees (contact points), or midway between the side limits when the camera looks along
    that face. Pedestrians: a circle of the known radius fitted to the contact points.
-5. Each fit is refined against the class masks by silhouette matching (refine.py).
-Pure core: images and the ego pose in, detections out.
+5. Each fit is refined against the class masks by silhouette matching (refine.py); the
+   tracker's predictions (``hints``) seed it, and settled parked cars are re-measured only
+   every few frames (their track's pose stands in between, ``Detection.held``).
+Pure core: images, the ego pose and optional hints in, detections out.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import cv2
@@ -31,7 +33,8 @@ import numpy as np
 from .bev import EgoBox, self_mask
 from .calibration import CameraCalibration, Pose2D, RigCalibration, ground_points, project_points
 from .colours import ColourRules, classify
-from .errors import ImageError
+from .errors import ConfigError, ImageError
+from .fits import ObjectPrior, fit_box, fit_circle, wrap_angle
 from .refine import RefineConfig, SilhouetteRefiner
 
 __all__ = ["ObjectPrior", "DetectorConfig", "Detection", "ObstacleDetector", "PARKED_CAR", "PEDESTRIAN"]
@@ -40,17 +43,6 @@ log = logging.getLogger(__name__)
 
 PARKED_CAR, PEDESTRIAN = "parked_car", "pedestrian"
 _CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
-
-
-@dataclass(frozen=True, kw_only=True)
-class ObjectPrior:
-    """Known size of a class (m): footprint length x width, height; ``round`` = a cylinder."""
-
-    class_id: str
-    length_m: float
-    width_m: float
-    height_m: float
-    round: bool = False
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -69,6 +61,17 @@ class DetectorConfig:
     edge_angle_deg: float = 60.0  # silhouette normals within this of the world's down (up) are contact (top) edges
     min_blob_px: int = 6  # colour blobs smaller than this (image noise) are dropped
     refine: RefineConfig = field(default_factory=RefineConfig)  # silhouette refinement (refine.py)
+    refine_min_support: int = 0  # clusters with fewer silhouette points are not refined (noise blobs)
+    hint_gate_m: float = 0.10  # a track prediction this close to a fit seeds its refinement
+    hint_min_hits: int = 3  # tracks with fewer detections do not seed (new objects get the full search)
+    hold_classes: tuple[str, ...] = ("parked_car",)  # static classes whose confirmed tracks are re-measured
+    refresh_frames: int = 3  # only every this many frames (staggered by track id); else the track's pose stands
+    hold_max_cost: float = 0.08  # ... and only while its last refinement's mean cost per pixel was at most this
+
+    def __post_init__(self) -> None:
+        if self.refresh_frames < 1 or self.hint_gate_m < 0 or self.min_points < 1 or self.cell_m <= 0:
+            raise ConfigError(f"bad detector config: refresh_frames {self.refresh_frames}, hint_gate_m "
+                              f"{self.hint_gate_m}, min_points {self.min_points}, cell_m {self.cell_m}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -87,6 +90,7 @@ class Detection:
     length_m: float
     width_m: float
     n_points: int = 0
+    held: bool = False  # the pose is the hinted track's (a confirmed static track not re-measured this frame)
 
 
 @dataclass
@@ -128,6 +132,9 @@ class ObstacleDetector:
         self._refiner = SilhouetteRefiner(calibration.cameras, cfg.refine)
         self._masks: dict[str, list] = {}  # per class, per camera: (mask, care) of the last frame
         self._labels: dict[str, list] = {}
+        self._hints: dict[str, np.ndarray] = {}
+        self._frame = 0
+        self._track_cost: dict[int, float] = {}  # track id -> mean cost of its last refinement
 
     # -- stage 1-2: silhouette points ------------------------------------------------------
     def silhouette_points(self, images: Mapping[str, np.ndarray]) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -137,15 +144,29 @@ class ObstacleDetector:
         nc = len(self._tables)
         self._masks = {c: [(None, None)] * nc for c in self.priors}
         self._labels = {c: [None] * nc for c in self.priors}
+        present = []
         for ci, t in enumerate(self._tables):
             img = images.get(t.cam.name)
             if img is None:
                 continue
+            H, W = t.cam.height_px, t.cam.width_px
+            if img.shape != (H, W, 3) or img.dtype != np.uint8:
+                raise ImageError(f"camera {t.cam.name}: expected {H}x{W}x3 uint8, got {img.shape} {img.dtype}")
+            present.append((ci, img))
+        if not present:
+            return {c: (np.zeros((0, 2)), np.zeros(0, bool), np.zeros(0, np.int16)) for c in self.priors}
+        if len({img.shape[1] for _, img in present}) == 1:  # one classify call on the stacked images
+            red_all, yellow_all = classify(np.concatenate([img for _, img in present]), cfg.colours)
+        else:
+            pairs = [classify(img, cfg.colours) for _, img in present]
+            red_all, yellow_all = np.concatenate([p[0] for p in pairs]), np.concatenate([p[1] for p in pairs])
+        row = 0
+        for ci, img in present:
+            t = self._tables[ci]
             cam = t.cam
             H, W = cam.height_px, cam.width_px
-            if img.shape != (H, W, 3) or img.dtype != np.uint8:
-                raise ImageError(f"camera {cam.name}: expected {H}x{W}x3 uint8, got {img.shape} {img.dtype}")
-            red, yellow = classify(img, cfg.colours)
+            red, yellow = red_all[row:row + H], yellow_all[row:row + H]
+            row += H
             red &= ~t.self_mask
             yellow &= ~t.self_mask
             blocked = red | yellow | t.self_mask  # a neighbour here hides the object's true edge
@@ -156,7 +177,9 @@ class ObstacleDetector:
                 small = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] < cfg.min_blob_px)
                 if len(small) and cfg.min_blob_px > 1:
                     small = small[small > 0]
-                    drop = np.isin(labels, small)
+                    lut = np.zeros(nl, bool)
+                    lut[small] = True
+                    drop = lut[labels]
                     mask = mask & ~drop
                     labels[drop] = 0
                     if not mask.any():
@@ -165,14 +188,23 @@ class ObstacleDetector:
                     self._masks[cls][ci] = (mask, ~(t.self_mask | other))
                     self._labels[cls][ci] = labels
                 prior = self.priors[cls]
-                m8 = mask.view(np.uint8)
+                # edges on the kept blobs' bounding box + 2 px (outside it the mask is 0, so the
+                # erosion and the 3x3 gradient at every boundary pixel are those of the full image)
+                keep = stats[1:, cv2.CC_STAT_AREA] >= (cfg.min_blob_px if cfg.min_blob_px > 1 else 0)
+                s = stats[1:][keep]
+                x0 = max(int(s[:, cv2.CC_STAT_LEFT].min()) - 2, 0)
+                y0 = max(int(s[:, cv2.CC_STAT_TOP].min()) - 2, 0)
+                x1 = min(int((s[:, cv2.CC_STAT_LEFT] + s[:, cv2.CC_STAT_WIDTH]).max()) + 2, W)
+                y1 = min(int((s[:, cv2.CC_STAT_TOP] + s[:, cv2.CC_STAT_HEIGHT]).max()) + 2, H)
+                m8 = np.ascontiguousarray(mask[y0:y1, x0:x1]).view(np.uint8)
                 inner = cv2.erode(m8, _CROSS, borderType=cv2.BORDER_CONSTANT, borderValue=0)
                 vb, ub = np.nonzero(m8 > inner)
                 if len(vb) == 0:
                     continue
-                mf = m8.astype(np.float32)
-                gx = cv2.Sobel(mf, cv2.CV_32F, 1, 0, ksize=3)[vb, ub]
-                gy = cv2.Sobel(mf, cv2.CV_32F, 0, 1, ksize=3)[vb, ub]
+                sx, sy = cv2.spatialGradient(m8)  # 3x3 Sobel, int16
+                gx = sx[vb, ub].astype(np.float64)
+                gy = sy[vb, ub].astype(np.float64)
+                vb, ub = vb + y0, ub + x0
                 gn = np.hypot(gx, gy)
                 ok = gn > 1e-6
                 nx, ny = -gx / np.maximum(gn, 1e-6), -gy / np.maximum(gn, 1e-6)  # outward normal
@@ -211,11 +243,18 @@ class ObstacleDetector:
         return out
 
     # -- stage 3: clusters -----------------------------------------------------------------
-    def _clusters(self, pts: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
-        """Groups of point indices (connected within ``gap_m``) and the label grid lookup."""
+    def _clusters(self, pts: np.ndarray) -> list[np.ndarray]:
+        """Groups of point indices (connected within ``gap_m``), each with at least
+        ``min_points``. The grid is cut to the points' bounding box plus the dilation radius
+        (within the full grid): the same components, a fraction of the cells."""
         cfg = self.config
-        ij = np.clip(np.floor((pts + cfg.max_range_m) / cfg.cell_m).astype(np.int32), 0, self._grid_n - 1)
-        grid = np.zeros((self._grid_n, self._grid_n), np.uint8)
+        n = self._grid_n
+        ij = np.clip(np.floor((pts + cfg.max_range_m) / cfg.cell_m).astype(np.int32), 0, n - 1)
+        pad = self._kernel.shape[0] // 2 + 1
+        lo = np.maximum(ij.min(axis=0) - pad, 0)
+        hi = np.minimum(ij.max(axis=0) + pad + 1, n)
+        ij = ij - lo
+        grid = np.zeros((hi[1] - lo[1], hi[0] - lo[0]), np.uint8)
         grid[ij[:, 1], ij[:, 0]] = 1
         grid = cv2.dilate(grid, self._kernel)
         _, labels = cv2.connectedComponents(grid, connectivity=8)
@@ -225,9 +264,20 @@ class ObstacleDetector:
         return [g for g in np.split(order, splits) if len(g) >= cfg.min_points]
 
     # -- stage 4: boxes --------------------------------------------------------------------
-    def detect(self, images: Mapping[str, np.ndarray], ego_pose: Pose2D | tuple[float, float, float]) -> list[Detection]:
-        """Detections from ``images`` {camera: H x W x 3 uint8 rgb}; ``ego_pose`` = base_link in odom."""
+    def detect(self, images: Mapping[str, np.ndarray], ego_pose: Pose2D | tuple[float, float, float],
+               hints: Sequence | None = None) -> list[Detection]:
+        """Detections from ``images`` {camera: H x W x 3 uint8 rgb}; ``ego_pose`` = base_link in odom.
+
+        ``hints``: the tracker's predictions for this frame (``Tracker.predict``; anything with
+        class_id, x_m, y_m, yaw_rad in odom and hits). A fit near a confirmed hint starts its
+        silhouette refinement from the hint with a short search (refine.py), much cheaper
+        than the full search that new or poorly-matching objects get."""
         ego = ego_pose if isinstance(ego_pose, Pose2D) else Pose2D(*ego_pose)
+        self._hints = self._local_hints(hints or (), ego)
+        self._frame += 1
+        if len(self._track_cost) > 256:  # forget ids no longer hinted
+            live = {int(i) for h in self._hints.values() for i in h[:, 3]}
+            self._track_cost = {k: v for k, v in self._track_cost.items() if k in live}
         origins = np.array([t.cam.origin_m[:2] for t in self._tables])
         out: list[Detection] = []
         for cls, (pts, contact, cams) in self.silhouette_points(images).items():
@@ -249,10 +299,11 @@ class ObstacleDetector:
             for gi, idx in enumerate(groups):
                 eye = origins[np.bincount(ck[idx]).argmax()]
                 tops = tp[owner == gi]
-                fit = _fit_circle(cp[idx], eye, prior) if prior.round else _fit_box(cp[idx], tops, eye, prior)
+                fit = fit_circle(cp[idx], eye, prior) if prior.round else fit_box(cp[idx], tops, eye, prior)
                 if fit is not None:
                     counts = np.bincount(np.concatenate([ck[idx], tk[owner == gi]]), minlength=len(origins))
-                    fit = self._refined(cls, prior, fit, [int(c) for c in np.flatnonzero(counts >= self.config.refine.min_points)])
+                    if len(idx) + len(tops) >= self.config.refine_min_support:
+                        fit = self._refined(cls, prior, fit, [int(c) for c in np.flatnonzero(counts >= self.config.refine.min_points)])
                     fits.append((len(idx) + len(tops), fit))
             fits.sort(key=lambda f: -f[0])
             kept: list[tuple[int, tuple]] = []
@@ -260,15 +311,38 @@ class ObstacleDetector:
                 if any(math.hypot(fit[0] - k[1][0], fit[1] - k[1][1]) < prior.width_m for k in kept):
                     continue
                 kept.append((n, fit))
-            for n, (bx, by, byaw, length, width) in kept:
+            for n, (bx, by, byaw, length, width, *held) in kept:
                 wx, wy = ego.to_world(np.array([[bx, by]]))[0]
                 if prior.round:  # a cylinder has no heading: its box is the bounding square, aligned with odom
-                    byaw = _wrap(-ego.yaw)
+                    byaw = wrap_angle(-ego.yaw)
                 out.append(Detection(class_id=cls, score=float(1.0 - math.exp(-n / 8.0)), x_m=float(wx), y_m=float(wy),
-                                     yaw_rad=_wrap(byaw + ego.yaw), base_x_m=float(bx), base_y_m=float(by),
-                                     base_yaw_rad=float(byaw), length_m=length, width_m=width, n_points=int(n)))
+                                     yaw_rad=wrap_angle(byaw + ego.yaw), base_x_m=float(bx), base_y_m=float(by),
+                                     base_yaw_rad=float(byaw), length_m=length, width_m=width, n_points=int(n),
+                                     held=bool(held and held[0])))
         return out
 
+    def _local_hints(self, hints: Sequence, ego: Pose2D) -> dict[str, np.ndarray]:
+        """Per class, the confirmed hints in base_link: K x 4 (x, y, yaw, track id)."""
+        out: dict[str, list] = {}
+        for h in hints:
+            if getattr(h, "hits", self.config.hint_min_hits) >= self.config.hint_min_hits:
+                out.setdefault(h.class_id, []).append((h.x_m, h.y_m, h.yaw_rad, getattr(h, "track_id", 0)))
+        res = {}
+        for cls, v in out.items():
+            a = np.array(v, float)
+            res[cls] = np.column_stack([ego.to_local(a[:, :2]), a[:, 2] - ego.yaw, a[:, 3]])
+        return res
+
+    def _seed(self, cls: str, x: float, y: float) -> tuple[tuple[float, float, float], int] | None:
+        """The nearest confirmed hint within the gate: (pose in base_link, track id)."""
+        h = self._hints.get(cls)
+        if h is None or not len(h):
+            return None
+        d = np.hypot(h[:, 0] - x, h[:, 1] - y)
+        k = int(np.argmin(d))
+        if d[k] > self.config.hint_gate_m:
+            return None
+        return (float(h[k, 0]), float(h[k, 1]), float(h[k, 2])), int(h[k, 3])
 
     def _refined(self, cls: str, prior: ObjectPrior, fit: tuple, cams: list[int]) -> tuple:
         """The fit after silhouette refinement (refine.py), when enabled and in range."""
@@ -278,84 +352,21 @@ class ObstacleDetector:
         r = math.hypot(bx - (ego.x_min_m + ego.x_max_m) / 2, by)
         if not rc.enabled or cls not in rc.classes or not cams or not (rc.min_range_m <= r <= rc.max_range_m):
             return fit
+        hint = self._seed(cls, bx, by)
+        cfg = self.config
+        if (hint is not None and cls in cfg.hold_classes and (self._frame + hint[1]) % cfg.refresh_frames
+                and self._track_cost.get(hint[1], math.inf) <= cfg.hold_max_cost):
+            # a confirmed static track that matched well when last re-measured: its pose stands
+            # for this frame's measurement (no refinement)
+            return hint[0][0], hint[0][1], hint[0][2], length, width, True
         out = self._refiner.refine((bx, by, byaw), (length, width, prior.height_m), prior.round, cams,
-                                   self._masks[cls], self._labels[cls])
+                                   self._masks[cls], self._labels[cls], seed=None if hint is None else hint[0])
         if out is None:
             return fit
-        (x, y, yaw), _ = out
+        (x, y, yaw), cost = out
+        if hint is not None:
+            self._track_cost[hint[1]] = cost
         if math.hypot(x - bx, y - by) > prior.length_m:  # ran off: keep the fit
             return fit
         yaw = (yaw + math.pi / 2) % math.pi - math.pi / 2
         return x, y, (0.0 if prior.round else yaw), length, width
-
-
-_ANGLES = np.radians(np.arange(0.0, 90.0, 1.0))
-
-
-def _l_shape_yaw(p: np.ndarray, weight: np.ndarray) -> float:
-    """Heading (rad, mod pi/2) of the rectangle whose edges the points hug best (closeness
-    criterion of search-based L-shape fitting, 1 degree steps), points weighted."""
-    e1 = np.stack([np.cos(_ANGLES), np.sin(_ANGLES)], axis=1)  # A x 2
-    c1 = e1 @ p.T  # A x N
-    c2 = np.stack([-e1[:, 1], e1[:, 0]], axis=1) @ p.T
-    d1 = np.minimum(c1.max(axis=1, keepdims=True) - c1, c1 - c1.min(axis=1, keepdims=True))
-    d2 = np.minimum(c2.max(axis=1, keepdims=True) - c2, c2 - c2.min(axis=1, keepdims=True))
-    score = (weight / np.maximum(np.minimum(d1, d2), 0.01)).sum(axis=1)
-    return float(_ANGLES[int(np.argmax(score))])
-
-
-def _wrap(a: float) -> float:
-    return float((a + math.pi) % (2 * math.pi) - math.pi)
-
-
-def _fit_circle(p: np.ndarray, eye: np.ndarray, prior: ObjectPrior):
-    """Centre of a circle of the known radius through the contact points (Gauss-Newton)."""
-    r = prior.width_m / 2
-    m = p.mean(axis=0)
-    d = m - eye
-    d /= max(np.linalg.norm(d), 1e-9)
-    c = m + d * r * 0.6
-    for _ in range(6):
-        diff = p - c
-        dist = np.maximum(np.linalg.norm(diff, axis=1), 1e-9)
-        res = dist - r
-        J = -diff / dist[:, None]
-        step, *_ = np.linalg.lstsq(J, -res, rcond=None)
-        c = c + step
-        if np.linalg.norm(step) < 1e-5:
-            break
-    if np.linalg.norm(c - m) > 3 * r:  # degenerate: fall back to the push-back estimate
-        c = m + d * r * 0.6
-    return float(c[0]), float(c[1]), 0.0, prior.length_m, prior.width_m
-
-
-def _fit_box(bottom: np.ndarray, top: np.ndarray, eye: np.ndarray, prior: ObjectPrior):
-    """Box of the known size from contact points (z = 0) and top-face points (see module doc)."""
-    allp = np.concatenate([bottom, top]) if len(top) else bottom
-    src = bottom if len(bottom) >= 5 and np.ptp(bottom, axis=0).max() >= 0.08 else allp
-    w = 1.0 / np.maximum(np.sum((src - eye) ** 2, axis=1), 0.04)  # range error grows ~ distance^2
-    a = _l_shape_yaw(src, w)
-    e1 = np.array([math.cos(a), math.sin(a)])
-    e2 = np.array([-e1[1], e1[0]])
-    ext1, ext2 = np.ptp(allp @ e1), np.ptp(allp @ e2)
-    ax_len, ax_wid = (e1, e2) if ext1 >= ext2 else (e2, e1)
-    centre = np.zeros(2)
-    for axis, size in ((ax_len, prior.length_m), (ax_wid, prior.width_m)):
-        pb, pa, pc = bottom @ axis, allp @ axis, float(eye @ axis)
-        lo_b, hi_b = float(pb.min()), float(pb.max())
-        lo_a, hi_a = float(pa.min()), float(pa.max())
-        c = (lo_a + hi_a) / 2
-        for _ in range(3):
-            if pc > c + size / 2:
-                c = hi_b - size / 2
-            elif pc < c - size / 2:
-                c = lo_b + size / 2
-            else:
-                c = (lo_b + hi_b) / 2 if hi_b - lo_b > 0.8 * size else (lo_a + hi_a) / 2
-        centre += c * axis
-    yaw = math.atan2(ax_len[1], ax_len[0])
-    if yaw > math.pi / 2:
-        yaw -= math.pi
-    elif yaw <= -math.pi / 2:
-        yaw += math.pi
-    return float(centre[0]), float(centre[1]), yaw, prior.length_m, prior.width_m

@@ -225,7 +225,8 @@ class PerceptionNode:
         if pose is None:
             self._bad("no_odom", f"no odometry near frame {stamp}: detections skipped")
             return
-        tracks = self.tracker.update(stamp, self._det.detect(good, pose))
+        # the tracker's predictions seed (or, for settled parked cars, stand in for) the refinement
+        tracks = self.tracker.update(stamp, self._det.detect(good, pose, self.tracker.predict(stamp)))
         self.latency_ms.append((time.perf_counter() - t0) * 1e3)
         odom = self.frame_id("odom")
         self.p_det.publish(detections_msg(stamp, odom, tracks), stamp)

@@ -1,16 +1,20 @@
 """Multi-object tracking of detections in the odom frame: nearest-neighbour association per
 class within a gate, stable integer ids.
 
+Measurement covariance: a detection's depth (along the line of sight from the ego footprint
+centre) is uncertain, sigma_r = sigma0 + sigma_r2 * range^2 (one pixel row at this camera
+resolution); its bearing much less, sigma_t = sigma_t0 + sigma_t1 * range.
+
 - Moving classes (pedestrians): a constant-velocity Kalman filter per track (state x, y, vx,
-  vy in m and m/s), measurement sigma growing with the detection's range (depth error grows
-  ~ range^2 at this camera resolution).
+  vy in m and m/s) with that covariance.
 - Static classes (parked cars, ``TrackerConfig.static_classes``): the odom position of a
-  parked car does not move, so every detection is fused into a weighted running mean
-  (weight 1 / sigma(range)^2, slow forgetting); as the ego moves, the pixel quantisation of
-  each view changes and the mean converges below one view's error. The heading (mod pi) is
-  the best-supported orientation: a weighted histogram of the detections' headings (5 deg
-  bins, same weights), its mode refined by the circular mean of the neighbouring bins.
-  Velocity is reported 0.
+  parked car does not move, so every detection is fused into an information-weighted running
+  mean (sum of R^-1 and R^-1 z, slow forgetting); views from different directions fix each
+  other's depth. The heading (mod pi) is the best-supported orientation: a weighted histogram
+  of the detections' headings (5 deg bins, weights 1 / sigma_r^2), its mode refined by the
+  circular mean of the neighbouring bins. Velocity is reported 0. Detections marked ``held``
+  (the detector re-used this track's pose) keep the track alive without being fused.
+``predict(now_ns)`` gives the tracks moved to a frame's stamp (the detector's hints).
 Pure core: ``update(now_ns, detections)`` with the frame's stamp; no clocks of its own."""
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -33,7 +37,7 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True, kw_only=True)
 class TrackerConfig:
     gate_m: float = 0.25  # association radius around the predicted centre
-    accel_noise_mps2: float = 0.3  # white-acceleration process noise (pedestrians walk, cars park)
+    accel_noise_mps2: float = 0.5  # white-acceleration process noise (pedestrians walk and turn back)
     measurement_noise_m: float = 0.03
     max_coast_frames: int = 5  # frames a track survives without a detection (reported while coasting)
     min_hits: int = 1  # detections before a track is reported
@@ -42,6 +46,8 @@ class TrackerConfig:
     static_forget: float = 0.985  # per update, on a static track's accumulated weights
     sigma0_m: float = 0.01  # measurement sigma = sigma0 + sigma_r2 * range^2 (range from the footprint centre)
     sigma_r2_m: float = 0.02
+    sigma_t0_m: float = 0.005  # across the line of sight: sigma_t = sigma_t0 + sigma_t1 * range (bearing is precise)
+    sigma_t1_m: float = 0.005
     ego_centre_x_m: float = 0.18  # base_link x of the footprint centre (range origin)
     yaw_bins: int = 36  # heading histogram over [0, pi)
 
@@ -83,8 +89,9 @@ class _State:
     misses: int = 0
     stamp_ns: int = 0
     static: bool = False
-    wsum: float = 0.0  # static: accumulated weight and weighted position sums
-    wxy: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    wsum: float = 0.0  # static: accumulated scalar weight (heading histogram scale)
+    info: np.ndarray = field(default_factory=lambda: np.zeros((2, 2)))  # static: sum of R^-1
+    wxy: np.ndarray = field(default_factory=lambda: np.zeros(2))  # static: sum of R^-1 z
     yaw_hist: np.ndarray | None = None  # static: complex per bin, sum of w e^{2 i yaw}
 
 
@@ -137,6 +144,7 @@ class Tracker:
         for t in self._tracks:
             if t.static:
                 t.wsum *= cfg.static_forget
+                t.info *= cfg.static_forget
                 t.wxy *= cfg.static_forget
                 t.yaw_hist *= cfg.static_forget
         for _, ti, di in pairs:
@@ -146,10 +154,12 @@ class Tracker:
             used_d.add(di)
             t, d = self._tracks[ti], detections[di]
             sigma = self._sigma(d)
-            if t.static:
-                self._fuse_static(t, d, sigma)
+            R = self._covariance(d)
+            if t.static and d.held:
+                pass  # the detector re-used this track's pose: seen, nothing new to fuse
+            elif t.static:
+                self._fuse_static(t, d, sigma, R)
             else:
-                R = np.eye(2) * sigma ** 2
                 S = H @ t.P @ H.T + R
                 K = t.P @ H.T @ np.linalg.inv(S)
                 t.x = t.x + K @ (np.array([d.x_m, d.y_m]) - H @ t.x)
@@ -168,13 +178,16 @@ class Tracker:
             if di in used_d:
                 continue
             sigma = self._sigma(d)
-            P = np.diag([sigma ** 2] * 2 + [0.3 ** 2] * 2)
+            R = self._covariance(d)
+            P = np.zeros((4, 4))
+            P[:2, :2] = R
+            P[2, 2] = P[3, 3] = 0.3 ** 2
             t = _State(self._next_id, d.class_id, np.array([d.x_m, d.y_m, 0.0, 0.0]), P,
                        complex(np.exp(2j * d.yaw_rad)), d.length_m, d.width_m, d.score, stamp_ns=now_ns,
                        static=d.class_id in cfg.static_classes)
             if t.static:
                 t.yaw_hist = np.zeros(cfg.yaw_bins, complex)
-                self._fuse_static(t, d, sigma)
+                self._fuse_static(t, d, sigma, R)
             self._tracks.append(t)
             self._next_id += 1
         return self.tracks()
@@ -185,12 +198,30 @@ class Tracker:
         r2 = (d.base_x_m - cfg.ego_centre_x_m) ** 2 + d.base_y_m ** 2
         return cfg.sigma0_m + cfg.sigma_r2_m * r2
 
-    def _fuse_static(self, t: _State, d: Detection, sigma: float) -> None:
-        """Weighted running mean of a static track's position; heading from the histogram mode."""
+    def _covariance(self, d: Detection) -> np.ndarray:
+        """Measurement covariance (2 x 2, m^2, odom) of a detection: sigma(range) along the line
+        of sight from the footprint centre (depth from a pixel row), the much smaller
+        ``sigma_t0 + sigma_t1 * range`` across it (bearing from a pixel column)."""
+        cfg = self.config
+        rx, ry = d.base_x_m - cfg.ego_centre_x_m, d.base_y_m
+        r = math.hypot(rx, ry)
+        sr = cfg.sigma0_m + cfg.sigma_r2_m * r * r
+        st = cfg.sigma_t0_m + cfg.sigma_t1_m * r
+        a = math.atan2(ry, rx) + (d.yaw_rad - d.base_yaw_rad)  # line of sight in odom
+        c, s = math.cos(a), math.sin(a)
+        U = np.array([[c, -s], [s, c]])
+        return U @ np.diag([sr * sr, st * st]) @ U.T
+
+    def _fuse_static(self, t: _State, d: Detection, sigma: float, R: np.ndarray) -> None:
+        """Information-weighted running mean of a static track's position (weights R^-1);
+        heading from the histogram mode (scalar weights 1 / sigma^2)."""
         w = 1.0 / sigma ** 2
         t.wsum += w
-        t.wxy += w * np.array([d.x_m, d.y_m])
-        t.x = np.array([t.wxy[0] / t.wsum, t.wxy[1] / t.wsum, 0.0, 0.0])
+        Ri = np.linalg.inv(R)
+        t.info += Ri
+        t.wxy += Ri @ np.array([d.x_m, d.y_m])
+        xy = np.linalg.solve(t.info, t.wxy)
+        t.x = np.array([xy[0], xy[1], 0.0, 0.0])
         nb = len(t.yaw_hist)
         z = np.exp(2j * d.yaw_rad)
         b = int((math.atan2(z.imag, z.real) % (2 * math.pi)) / (2 * math.pi) * nb) % nb
@@ -198,6 +229,13 @@ class Tracker:
         mag = np.abs(t.yaw_hist)
         m = int(np.argmax(mag + 0.5 * (np.roll(mag, 1) + np.roll(mag, -1))))
         t.yaw2 = complex(t.yaw_hist[m] + t.yaw_hist[(m - 1) % nb] + t.yaw_hist[(m + 1) % nb])
+
+    def predict(self, now_ns: int) -> list[Track]:
+        """The reported tracks moved to ``now_ns`` (constant velocity), without changing any
+        state: the hints for the detector's refinement of the frame at ``now_ns``."""
+        dt = 0.0 if self._last_ns is None else max(now_ns - self._last_ns, 0) / 1e9
+        return [replace(t, x_m=t.x_m + t.vx_mps * dt, y_m=t.y_m + t.vy_mps * dt, stamp_ns=now_ns)
+                for t in self.tracks()]
 
     def tracks(self) -> list[Track]:
         """The tracks with at least ``min_hits`` detections, newest state."""

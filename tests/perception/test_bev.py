@@ -126,3 +126,29 @@ def test_missing_and_bad_images(scene):
     assert (bev[rear] == 0).all()
     with pytest.raises(ImageError):
         bev_t.transform({"front": np.zeros((10, 10, 3), np.uint8)})
+
+
+# sha256 of the camera images (sorted by name) and of g's BEV for two twin frames, recorded with
+# the committed g that produced the IL model's training data (icoil/il/models/default.pt)
+_GOLDEN = {("easy", 2): ("3a1c877f8dfd7af9", "57d05724e5d6e0b8d07f886859947319d51d8c6306c0ce0d2bbc7dbfab4d383b"),
+           ("normal", 3): ("1e29c37f65f3fef4", "815e07e19a0b84bfe8bc7986293da222d852ea8391910942c331b7cadf0f5804")}
+
+
+def test_bev_pixels_are_exactly_those_the_il_model_was_trained_on():
+    """g must not change its output (the shipped IL model was trained on it): the BEV of two
+    twin frames is bit-identical to the one the committed g produced."""
+    import hashlib
+
+    from twin.vehicle import DriveCommand
+    with TwinSim(TwinConfig()) as sim:
+        for (level, seed), (img_digest, bev_digest) in _GOLDEN.items():
+            sim.reset(make_scenario(level, seed))
+            for _ in range(6):
+                sim.set_command(DriveCommand(throttle=0.3, steer=0.3))
+                sim.step()
+            fr = sim.render()
+            got = hashlib.sha256(b"".join(fr[n].rgb.tobytes() for n in sorted(fr))).hexdigest()[:16]
+            assert got == img_digest, "the twin's camera images changed: re-record the BEV digests with the g " \
+                                      "the IL model was trained on (this test pins g, not the twin)"
+            bev = BevTransformer(rig_of(fr)).transform({n: f.rgb for n, f in fr.items()})
+            assert hashlib.sha256(bev.tobytes()).hexdigest() == bev_digest, (level, seed)

@@ -149,3 +149,91 @@ def test_silhouette_refinement_recovers_a_far_parked_car_pose(sim):
             assert abs(((yaw - lyaw) + math.pi / 2) % math.pi - math.pi / 2) < math.radians(10)
             checked += 1
     assert checked >= 2
+
+
+def test_hull_edge_lines_give_the_signed_distance_inside_the_convex_hull():
+    """The vectorised silhouette (projected solid edges, hull test per edge) equals OpenCV's
+    convex hull: inside it, the min over the lines is the distance to the hull boundary."""
+    import cv2
+
+    from icoil.perception.refine import _prism_edges, _solid, hull_edge_lines
+    rng = np.random.default_rng(0)
+    for round_, n in ((False, 4), (True, 12)):
+        base = _solid(0.46, 0.29, 0.12, round_, n)
+        edges = _prism_edges(len(base) // 2)
+        for _ in range(20):
+            # a random perspective-ish projection of the solid: vertices in px
+            R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+            p = base @ R.T * 60 + (80, 60, 0)
+            uv = p[:, :2] / (1 + 0.002 * p[:, 2:3])
+            coef = hull_edge_lines(uv[None], edges)[0]
+            hull = cv2.convexHull(uv.astype(np.float32))
+            pts = rng.uniform(uv.min(axis=0), uv.max(axis=0), (200, 2))
+            ours = (pts @ coef[:, :2].T + coef[:, 2]).min(axis=1)
+            ref = np.array([cv2.pointPolygonTest(hull, (float(x), float(y)), True) for x, y in pts])
+            inside = ref > 1e-3
+            assert np.allclose(ours[inside], ref[inside], atol=1e-3)
+            assert (ours[ref < -1e-3] < 0).all()  # outside: negative
+
+
+def test_hints_seed_and_hold_tracks_and_keep_them_on_target(sim):
+    """With the tracker's predictions as hints (as the node runs it), settled parked cars are
+    held on most frames (no refinement) and re-measured on the others, and the tracks stay
+    on the ground truth (oriented IoU)."""
+    from icoil.perception.detector import PARKED_CAR
+    tracker, det, held, ious = Tracker(), None, 0, []
+    for fr, pose, gt, counts in drive_frames(sim, "easy", 2, 30):
+        det = det or ObstacleDetector(rig_of(fr))
+        now = sim.sim_time_ns
+        hints = tracker.predict(now)
+        ds = det.detect({n: f.rgb for n, f in fr.items()}, pose, hints)
+        held += sum(d.held for d in ds)
+        tracks = tracker.update(now, ds)
+        for g in gt:
+            if g.kind == PARKED_CAR and counts.get(g.object_id, 0) >= 20 and _near(pose, g):
+                box = (g.x_m, g.y_m, g.yaw_rad, g.length_m, g.width_m)
+                ious.append(max((oriented_iou(box, (t.x_m, t.y_m, t.yaw_rad, t.length_m, t.width_m))
+                                 for t in tracks if t.class_id == PARKED_CAR), default=0.0))
+    assert held >= 10, held
+    assert len(ious) >= 20 and np.mean(np.array(ious) >= 0.5) >= 0.9, ious
+
+
+def _det(x, y, cls="parked_car", ego=(0.0, 0.0, 0.0), held=False):
+    from icoil.perception.calibration import Pose2D
+    from icoil.perception.detector import Detection
+    bx, by = Pose2D(*ego).to_local(np.array([[x, y]]))[0]
+    return Detection(class_id=cls, score=0.9, x_m=x, y_m=y, yaw_rad=0.3 + ego[2], base_x_m=bx, base_y_m=by,
+                     base_yaw_rad=0.3, length_m=0.46, width_m=0.29, held=held)
+
+
+def test_static_fusion_weights_depth_less_than_bearing_and_ignores_held_detections():
+    """Two views of a parked car at (1, 0), each 10 cm off along its own line of sight (depth
+    is what a pixel row gets wrong): the fused position is near the truth, not the plain mean.
+    A held detection (the track's own pose re-used) changes nothing."""
+    tr = Tracker()
+    tr.update(0, [_det(1.1, 0.0, ego=(0.0, 0.0, 0.0))])  # seen from the west: depth error along x
+    out = tr.update(50_000_000, [_det(1.0, 0.1, ego=(1.0, -1.2, math.pi / 2))])  # from the south: along y
+    assert len(out) == 1
+    t = out[0]
+    assert math.hypot(t.x_m - 1.0, t.y_m - 0.0) < 0.03, t  # the plain mean would be 7 cm off
+    out = tr.update(100_000_000, [_det(1.1, 0.1, held=True)])
+    assert (out[0].x_m, out[0].y_m) == (t.x_m, t.y_m) and out[0].hits == t.hits + 1
+
+
+def test_predict_moves_tracks_without_changing_them():
+    tr = Tracker()
+    dt = 50_000_000
+    for k in range(30):
+        tr.update(k * dt, [_det(0.01 * k, 0.5, cls="pedestrian")])
+    before = tr.tracks()
+    pred = tr.predict(30 * dt + 10 * dt)  # 0.55 s after the last update
+    assert pred[0].x_m == pytest.approx(before[0].x_m + before[0].vx_mps * 0.55)
+    assert pred[0].stamp_ns == 40 * dt
+    assert tr.tracks() == before
+
+
+def test_colour_rules_out_of_range_are_a_config_error():
+    from icoil.perception.colours import ColourRules
+    from icoil.perception.errors import ConfigError
+    with pytest.raises(ConfigError):
+        ColourRules(red_max_g_pct=140)

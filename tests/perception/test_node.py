@@ -73,11 +73,12 @@ def test_frames_without_calibration_are_counted(zenoh_config):
         pubs = {c: sn.create_publisher(topics.CAMERA_IMAGE.resolve("/twin", c), topics.CAMERA_IMAGE.typename, SENSOR_QOS)
                 for c in topics.CAMERAS}
         time.sleep(0.5)
-        for stamp in (10, 20):
+        # frames keep coming (the first may go before the subscription matches on a loaded machine)
+        stamp, deadline = 10, time.monotonic() + 10
+        while time.monotonic() < deadline and perception.counts["no_calibration"] < 2:
             for c, p in pubs.items():
                 p.publish(msgs.image(np.zeros((120, 160, 3), np.uint8), stamp, f"twin/{c}_optical"))
-        deadline = time.monotonic() + 3
-        while time.monotonic() < deadline and perception.counts["no_calibration"] < 2:
-            time.sleep(0.05)
-        assert perception.counts["no_calibration"] == 2 and perception.counts["frames"] == 0
+            stamp += 10
+            time.sleep(0.1)
+        assert perception.counts["no_calibration"] >= 2 and perception.counts["frames"] == 0
         assert threading.active_count() > 0
