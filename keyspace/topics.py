@@ -118,6 +118,10 @@ PLANT_STATE = TopicSpec(
     name="plant/state", typename="icoil_msgs/msg/VehicleStatus", rate="per twin frame (20 Hz)",
     producer="twin (--plant)", consumers="ECU emulator (--plant twin)",
     description="the twin car's true speed, steering angle and gear")
+PLANT_IMU = TopicSpec(
+    name="plant/imu", typename="sensor_msgs/msg/Imu", rate="per twin frame (20 Hz)",
+    producer="twin (--plant)", consumers="ECU emulator (--plant twin)",
+    description="the twin car's true yaw rate (angular_velocity.z, rad/s CCW), its gyro")
 CAN_RX = TopicSpec(
     name="can/rx", typename="can_msgs/msg/Frame", rate="as received",
     producer="bridge", consumers="recorder, CAN replay", description="raw frames read from the bus")
@@ -142,7 +146,8 @@ DIAGNOSTICS = TopicSpec(
 ALL: tuple[TopicSpec, ...] = (
     CAMERA_IMAGE, CAMERA_INFO, BEV_IMAGE, DETECTIONS, MARKERS, GT_DETECTIONS, GT_SEGMENTATION,
     GT_OBJECT_ODOM, ODOM, CONTROL_CMD, CONTROL_ENABLE, ICOIL_STATUS, IL_PROBABILITIES, PLAN, PARKING_TASK,
-    EPISODE_STATUS, VEHICLE_STATUS, CAN_RX, CAN_TX, INITIAL_POSE, BATTERY, PLANT_ACTUATION, PLANT_STATE, CLOCK, TF, TF_STATIC, DIAGNOSTICS,
+    EPISODE_STATUS, VEHICLE_STATUS, CAN_RX, CAN_TX, INITIAL_POSE, BATTERY, PLANT_ACTUATION, PLANT_STATE, PLANT_IMU,
+    CLOCK, TF, TF_STATIC, DIAGNOSTICS,
 )
 
 #: The surround camera set (parking systems use four).

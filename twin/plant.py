@@ -4,7 +4,9 @@ ECU emulator, for hardware-in-the-loop runs.
 * The car obeys ``<ns>/plant/actuation`` (ackermann_msgs/AckermannDriveStamped from
   ``icoil ecu --plant twin``), not the controller's ``<ns>/control/cmd``.
 * It reports its true state on ``<ns>/plant/state`` (icoil_msgs/VehicleStatus: measured
-  speed along the heading, the steering servo's angle, the gear) every frame.
+  speed along the heading, the steering servo's angle, the gear) every frame, and just before
+  it its true yaw rate on ``<ns>/plant/imu`` (sensor_msgs/Imu, angular_velocity.z, rad/s CCW;
+  no orientation nor acceleration: covariance[0] = -1), the car's gyro.
 * It still publishes the cameras, ground truth, /tf_static, vehicle and episode status and the
   parking task under the car's namespace (not ``<ns>/vehicle/status``: the bridge
   publishes it from CAN), and judges the episode as in sim mode; it does NOT
@@ -37,7 +39,8 @@ from twin.sim import TwinSim
 
 log = logging.getLogger(__name__)
 
-PLANT_ACTUATION, PLANT_STATE, INITIAL_POSE = topics.PLANT_ACTUATION, topics.PLANT_STATE, topics.INITIAL_POSE
+PLANT_ACTUATION, PLANT_STATE, PLANT_IMU = topics.PLANT_ACTUATION, topics.PLANT_STATE, topics.PLANT_IMU
+INITIAL_POSE = topics.INITIAL_POSE
 
 
 def drive_to_command(speed_mps: float, accel_mps2: float, steer_rad: float, reverse: bool, *,
@@ -72,6 +75,7 @@ class PlantTwinNode(TwinNode):
         self.s_cmd = node.create_subscription(PLANT_ACTUATION.resolve(ns), PLANT_ACTUATION.typename,
                                               self._on_actuation)
         self.p_state = node.create_publisher(PLANT_STATE.resolve(ns), PLANT_STATE.typename)
+        self.p_imu = node.create_publisher(PLANT_IMU.resolve(ns), PLANT_IMU.typename)
         self.p_pose = node.create_publisher(INITIAL_POSE.resolve(ns), INITIAL_POSE.typename)
         self._pose_frames = max(1, round(initial_pose_s * sim.config.physics.control_hz))
         self.actuations = 0
@@ -95,6 +99,7 @@ class PlantTwinNode(TwinNode):
         sim, now = self.sim, self.sim.sim_time_ns
         frame = sim.frame_index
         ego = sim.ego_state()
+        self.p_imu.publish(self._imu(ego, now), now)   # before the state: the ECU sends on the state
         self.p_state.publish(self._plant_state(ego, now), now)
         if frame < self._pose_frames:
             P = msgs.T("geometry_msgs/msg/PoseWithCovarianceStamped")
@@ -109,6 +114,20 @@ class PlantTwinNode(TwinNode):
         return VS(header=msgs.header(now, self.frame_id("base_link")), speed_mps=ego.speed_mps,
                   steering_angle_rad=ego.steer_rad, gear=VS.GEAR_REVERSE if ego.gear < 0 else VS.GEAR_FORWARD,
                   enabled=True, manual_mode=False, estop=False, faults=0, battery_voltage_v=7.4)
+
+    def _imu(self, ego, now: int):
+        not_given = [-1.0] + [0.0] * 8
+        return msgs.T("sensor_msgs/msg/Imu")(
+            header=msgs.header(now, self.frame_id("base_link")), orientation=msgs.quaternion_from_yaw(0.0),
+            orientation_covariance=_array(not_given), angular_velocity=msgs.vector3(0.0, 0.0, ego.yaw_rate_radps),
+            angular_velocity_covariance=_array([0.0] * 9), linear_acceleration=msgs.vector3(),
+            linear_acceleration_covariance=_array(not_given))
+
+
+def _array(values):
+    import numpy as np
+
+    return np.asarray(values, dtype=np.float64)
 
 
 def _zeros36():

@@ -15,14 +15,18 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import shlex
 import shutil
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
+
+from .hil_probe import LoopProbe
 
 log = logging.getLogger(__name__)
 
@@ -54,15 +58,17 @@ def icoil(*args: str) -> list[str]:
 
 def can_endpoint_commands(zenoh: dict[str, list[str]], ready_dir: Path, extra: tuple[str, ...] = (),
                           odom_rate_hz: float = 50.0, status_rate_hz: float = 20.0,
-                          can_rates: str = "nominal") -> dict[str, list[str]]:
+                          can_rates: str = "nominal", yaw_source: str = "gyro") -> dict[str, list[str]]:
     """The bridge and the ECU on socketcan vcan0, as the host or the guest runs them;
-    ``zenoh`` gives each its Zenoh options (``--connect ...`` or ``--zenoh-config ...``)."""
+    ``zenoh`` gives each its Zenoh options (``--connect ...`` or ``--zenoh-config ...``).
+    The bridge integrates yaw from the car's gyro (WHEEL_ODOM.YAW_RATE, the twin's true yaw
+    rate) by default: dead reckoning from the steering angle drifted 4-8 cm (docs/hil.md)."""
     z = ["--can-rates", can_rates, *extra]
     return {
         "ecu": icoil("ecu", "--interface", "socketcan", "--channel", "vcan0", "--plant", "twin", "--ns", NS,
                      "--ready-file", str(ready_dir / "ecu.ready"), *zenoh["ecu"], *z),
         "bridge": icoil("bridge", "--interface", "socketcan", "--channel", "vcan0", "--ns", NS, "--auto-enable",
-                        "--odom-rate", str(odom_rate_hz), "--status-rate", str(status_rate_hz),
+                        "--yaw-source", yaw_source, "--odom-rate", str(odom_rate_hz), "--status-rate", str(status_rate_hz),
                         "--ready-file", str(ready_dir / "bridge.ready"), *zenoh["bridge"], *z),
     }
 
@@ -90,7 +96,7 @@ ECU=$!
 {q(cmds["bridge"])} > {rw}/bridge.log 2>&1 &
 BRIDGE=$!
 n=0
-while {{ [ ! -e {rw}/ecu.ready ] || [ ! -e {rw}/bridge.ready ]; }} && [ $n -lt 3000 ]; do sleep 0.1; n=$((n+1)); done
+while {{ [ ! -e {rw}/ecu.ready ] || [ ! -e {rw}/bridge.ready ]; }} && [ ! -e {rw}/stop ] && [ $n -lt 3000 ]; do sleep 0.1; n=$((n+1)); done
 echo "ready: cpu ticks at uptime $(cut -d' ' -f1 /proc/uptime):"
 for p in $ECU $BRIDGE; do echo "pid $p $(cut -d' ' -f2,14,15 /proc/$p/stat)"; done
 head -1 /proc/stat
@@ -179,6 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Run one HIL parking episode over vcan (see the module docstring)."""
     args = build_parser().parse_args(argv)
+    _exit_on_sigterm()
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     cache = Path(args.cache).resolve()
@@ -216,6 +223,8 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out).resolve() if args.out else run_dir / "episode.json"
     out.unlink(missing_ok=True)
     rc = 1
+    final_odom = None
+    loop_ms: dict = {}
     try:
         if where == "vm":
             kernel = find_kernel(cache)
@@ -256,14 +265,36 @@ def main(argv: list[str] | None = None) -> int:
         if not _wait_for_node(router_ep, f"{NS}/icoil_co", 120):
             print(f"icoil hil: the controller did not come up; logs in {run_dir}", file=sys.stderr)
             return 1
+        from keyspace import msgs, topics
+
         t_ep = time.monotonic()
-        twin = start("twin", icoil("twin", "--plant", "--ns", NS, "--level", args.level, "--seed", str(args.seed),
-                                   "--no-cameras", "--timeout", str(args.timeout), "--out", str(out), *z))
-        try:
-            twin_rc = twin.wait(args.timeout * 2 + 60)
-        except subprocess.TimeoutExpired:
-            print("icoil hil: the twin did not finish in time", file=sys.stderr)
-            return 1
+        with _session(router_ep) as monitor:  # the bridge's odometry when the judge decides, for the record
+            odom = monitor.create_subscription(topics.ODOM.resolve(NS), topics.ODOM.typename, latest_only=True)
+            at_end: list = []
+
+            def on_status(msg, info) -> None:
+                if msg.outcome != msg.RUNNING and not at_end:
+                    at_end.append(odom.latest())
+            monitor.create_subscription(topics.EPISODE_STATUS.resolve(NS), topics.EPISODE_STATUS.typename, on_status)
+            probe, probe_lock = LoopProbe(), threading.Lock()
+            for spec, hook in ((topics.PLANT_STATE, probe.on_state), (topics.ODOM, probe.on_odom),
+                               (topics.CONTROL_CMD, probe.on_cmd), (topics.PLANT_ACTUATION, probe.on_actuation)):
+                def on_msg(msg, info, hook=hook) -> None:
+                    with probe_lock:
+                        hook(time.perf_counter_ns())
+                monitor.create_subscription(spec.resolve(NS), spec.typename, on_msg)
+            twin = start("twin", icoil("twin", "--plant", "--ns", NS, "--level", args.level, "--seed", str(args.seed),
+                                       "--no-cameras", "--timeout", str(args.timeout), "--out", str(out), *z))
+            try:
+                twin_rc = twin.wait(args.timeout * 2 + 60)
+            except subprocess.TimeoutExpired:
+                print("icoil hil: the twin did not finish in time", file=sys.stderr)
+                return 1
+            with probe_lock:
+                loop_ms = probe.summary()
+            last = at_end[0] if at_end else odom.latest()
+            if last is not None:
+                final_odom = [round(v, 4) for v in msgs.odometry_state(last[0])[:3]]
         timings["episode_wall_s"] = round(time.monotonic() - t_ep, 1)
         rc = 0 if twin_rc == 0 else 1
     finally:
@@ -281,20 +312,39 @@ def main(argv: list[str] | None = None) -> int:
         for f in logs.values():
             f.close()
         timings["total_s"] = round(time.monotonic() - t0, 1)
-    return _report(out, args, where, run_dir, timings, rc)
+    return _report(out, args, where, run_dir, timings, rc, final_odom, loop_ms)
 
 
-def _report(out: Path, args, where: str, run_dir: Path, timings: dict, rc: int) -> int:
+def _exit_on_sigterm() -> None:
+    """SIGTERM (CI's ``timeout``) raises SystemExit, so the ``finally`` tears everything down:
+    without it qemu, the router and the twin outlived the launcher."""
+    import signal
+
+    def _term(signum, frame):
+        raise SystemExit(128 + signum)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _term)
+
+
+def _report(out: Path, args, where: str, run_dir: Path, timings: dict, rc: int,
+            final_odom: list[float] | None = None, loop_ms: dict | None = None) -> int:
     if not out.is_file():
         print(f"icoil hil: no episode record; logs in {run_dir}", file=sys.stderr)
         return 1
     record = json.loads(out.read_text())
     record["hil"] = {"where": where, "timings": timings, "logs": str(run_dir),
-                     "bridge_diagnostics": _last_line(run_dir / "bridge.log", "icoil bridge:")}
+                     "bridge_diagnostics": _last_line(run_dir / "bridge.log", "icoil bridge:"),
+                     "bridge_final_odom": final_odom, "loop_latency_ms": loop_ms or {}}
+    goal = record.get("goal_pose")
+    if final_odom and goal:  # where the controller believed the car was, against the goal
+        record["hil"]["odom_position_error_m"] = round(math.hypot(final_odom[0] - goal[0], final_odom[1] - goal[1]), 4)
     out.write_text(json.dumps(record, indent=2))
     pt = record.get("parking_time_s")
+    err = record.get("final_pose_error", {}).get("position_m")
     print(f"hil {where} {args.level} seed {args.seed}: {record['outcome']} parking time "
-          f"{pt if pt is None else round(pt, 1)} s; timings {timings}", flush=True)
+          f"{pt if pt is None else round(pt, 1)} s; position error {err if err is None else round(err, 3)} m "
+          f"(bridge odometry: {record['hil'].get('odom_position_error_m')} m); timings {timings}; "
+          f"loop latency ms {record['hil']['loop_latency_ms']}", flush=True)
     return 0 if rc == 0 and record.get("outcome") == "success" else 1
 
 

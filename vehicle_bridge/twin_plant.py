@@ -3,8 +3,10 @@
 The ECU's safety layer decides the actuation (``Actuation``: pedals, steering angle, gear,
 hand brake); this plant turns it into an ackermann_msgs/AckermannDriveStamped on
 ``<ns>/plant/actuation`` and reads the true state back from ``<ns>/plant/state``
-(icoil_msgs/VehicleStatus). The twin's own powertrain applies the model's limits
-(twin/plant.py), so this side does no dynamics.
+(icoil_msgs/VehicleStatus), and the car's gyro, its true yaw rate, from ``<ns>/plant/imu``
+(sensor_msgs/Imu angular_velocity.z; WHEEL_ODOM.YAW_RATE and the rear wheel speeds follow it;
+without a fresh IMU sample the yaw rate is the bicycle's v tan(delta) / L). The twin's own
+powertrain applies the model's limits (twin/plant.py), so this side does no dynamics.
 
 Actuation -> AckermannDrive (``actuation_to_drive``), the shared powertrain model spelled as a
 target and an acceleration bound:
@@ -34,7 +36,7 @@ from keyspace.node import MessageInfo, Node
 
 from .ecu_safety import Actuation
 from .plant import Plant, PlantState, PowertrainConfig
-from keyspace.topics import PLANT_ACTUATION, PLANT_STATE
+from keyspace.topics import PLANT_ACTUATION, PLANT_IMU, PLANT_STATE
 
 log = logging.getLogger(__name__)
 
@@ -75,12 +77,15 @@ class KeyspacePlant(Plant):
         self.config = config or PowertrainConfig()
         self._pub = node.create_publisher(PLANT_ACTUATION.resolve(namespace), PLANT_ACTUATION.typename)
         self._sub = node.create_subscription(PLANT_STATE.resolve(namespace), PLANT_STATE.typename, self._on_state)
+        self._sub_imu = node.create_subscription(PLANT_IMU.resolve(namespace), PLANT_IMU.typename, self._on_imu)
         self._lock = threading.Lock()
         self._republish_ns = int(republish_s * 1e9)
         self._stale_ns = int(stale_after_s * 1e9)
         self._last: DriveTarget | None = None
         self._last_pub_ns = 0
         self._state_ns = 0
+        self._imu_ns: int | None = None
+        self._gyro_z = 0.0
         self._v = self._steer = 0.0
         self._reverse = False
         self._volts = self.config.BATTERY_FULL_V
@@ -90,6 +95,7 @@ class KeyspacePlant(Plant):
         self.on_new_state = None   # optional callable(), run (Zenoh thread) after each new state
         self.published = 0
         self.states = 0
+        self.imu_samples = 0
         self.stale_steps = 0
 
     def _on_state(self, msg, info: MessageInfo) -> None:
@@ -103,6 +109,15 @@ class KeyspacePlant(Plant):
             self.states += 1
         if self.on_new_state is not None:
             self.on_new_state()
+
+    def _on_imu(self, msg, info: MessageInfo) -> None:
+        wz = msg.angular_velocity.z
+        if not math.isfinite(wz):
+            return
+        with self._lock:
+            self._gyro_z = float(wz)
+            self._imu_ns = time.monotonic_ns()
+            self.imu_samples += 1
 
     @property
     def has_state(self) -> bool:
@@ -139,7 +154,8 @@ class KeyspacePlant(Plant):
         c = self.config
         with self._lock:
             v, steer = self._v, self._steer
-            omega = v * math.tan(steer) / c.WHEELBASE_M
+            gyro = self._imu_ns is not None and time.monotonic_ns() - self._imu_ns <= self._stale_ns
+            omega = self._gyro_z if gyro else v * math.tan(steer) / c.WHEELBASE_M
             half = 0.5 * c.TRACK_M * omega
             volts = c.BATTERY_EMPTY_V + (c.BATTERY_FULL_V - c.BATTERY_EMPTY_V) * self._soc \
                 - c.INTERNAL_RESISTANCE_OHM * self._current

@@ -42,3 +42,22 @@ def test_hil_without_a_set_up_says_so(tmp_path, capsys):
         pytest.skip("this kernel has vcan: the VM path is not needed")
     rc = hil.main(["--where", "vm", "--cache", str(tmp_path / "empty"), "--logs", str(tmp_path / "logs")])
     assert rc == 2 and "setup" in capsys.readouterr().err
+
+
+def test_loop_probe_pairs_each_hop_once():
+    """state -> odom -> cmd -> actuation chains; an odometry without a new state, or a
+    republished actuation, pairs with nothing."""
+    from vehicle_bridge.hil_probe import LoopProbe
+
+    p, ms = LoopProbe(), 1_000_000
+    for base in (0, 50 * ms):
+        p.on_state(base)
+        p.on_odom(base + 10 * ms)
+        p.on_odom(base + 12 * ms)        # no new state: not an uplink sample
+        p.on_cmd(base + 30 * ms)
+        p.on_actuation(base + 45 * ms)
+        p.on_actuation(base + 47 * ms)   # a republish: not paired
+    s = p.summary()
+    assert {h: s[h]["n"] for h in s} == {"uplink": 2, "controller": 2, "downlink": 2, "loop": 2}
+    assert (s["uplink"]["p50"], s["controller"]["p50"], s["downlink"]["p50"], s["loop"]["max"]) == (10.0, 20.0, 15.0, 45.0)
+    assert LoopProbe().summary() == {}

@@ -7,6 +7,7 @@ import math
 import threading
 import time
 
+import numpy as np
 import pytest
 
 from keyspace import msgs, topics
@@ -48,15 +49,20 @@ def test_drive_to_command_rejects_non_finite():
         drive_to_command(float("nan"), 1.5, 0.0, False)
 
 
-def test_twin_plant_closed_loop_over_can(zenoh_config, channel):
+@pytest.mark.parametrize("yaw_source", ["steer", "gyro"])
+def test_twin_plant_closed_loop_over_can(zenoh_config, channel, yaw_source):
+    """Bridge odometry follows the twin's car with either yaw source: the steering model, or
+    the gyro (the twin's true yaw rate, plant/imu -> ECU -> WHEEL_ODOM.YAW_RATE). Both end
+    about 1 cm off over this 2.5 s turn; docs/can.md "Odometry" has a longer drive."""
     config = TwinConfig().override("judge", timeout_s=2.5)
     bus = BusConfig(interface="virtual", channel=channel)
     with Node("twin", NS, config=zenoh_config) as tn, Node("ecu", NS, config=zenoh_config) as en, \
             Node("vehicle_bridge", NS, config=zenoh_config) as bn, Node("ctl", NS, config=zenoh_config) as cn, \
             TwinSim(config) as sim:
         twin = PlantTwinNode(sim, tn, TwinNodeConfig(namespace=NS, cameras=False))
-        ecu = EcuRunner(bus, EcuCore(KeyspacePlant(en, NS))).start()
-        runner = BridgeRunner(bus, BridgeConfig()).start()
+        plant = KeyspacePlant(en, NS)
+        ecu = EcuRunner(bus, EcuCore(plant)).start()
+        runner = BridgeRunner(bus, BridgeConfig(yaw_source=yaw_source)).start()
         bridge = BridgeNode(runner, bn, BridgeNodeConfig(namespace=NS, auto_enable=True))
         stop = threading.Event()
         spin = threading.Thread(target=bridge.run, args=(stop.is_set,), daemon=True)
@@ -92,4 +98,42 @@ def test_twin_plant_closed_loop_over_can(zenoh_config, channel):
         x, y, yaw, _, _ = odoms[-1]
         assert math.hypot(x - end.x_m, y - end.y_m) < 0.06, (x, y, end)
         assert abs(yaw - end.yaw_rad) < 0.05
+        assert plant.imu_samples > 20  # the twin's gyro reached the ECU
         assert twin.actuations > 20 and record.invalid_commands == 0
+
+
+def _imu(z: float):
+    not_given = np.array([-1.0] + [0.0] * 8)
+    return msgs.T("sensor_msgs/msg/Imu")(
+        header=msgs.header(time.time_ns(), "car/base_link"), orientation=msgs.quaternion_from_yaw(0.0),
+        orientation_covariance=not_given, angular_velocity=msgs.vector3(0.0, 0.0, z),
+        angular_velocity_covariance=np.zeros(9), linear_acceleration=msgs.vector3(),
+        linear_acceleration_covariance=not_given)
+
+
+def test_the_ecu_reports_the_twins_gyro_and_falls_back_to_the_bicycle(zenoh_config):
+    """WHEEL_ODOM.YAW_RATE = the twin's plant/imu yaw rate while fresh; the bicycle's
+    v tan(delta) / L without it; a non-finite sample is ignored."""
+    with Node("ecu", NS, config=zenoh_config) as en, Node("twin", NS, config=zenoh_config) as tn:
+        plant = KeyspacePlant(en, NS, stale_after_s=0.5)
+        VS = msgs.T("icoil_msgs/msg/VehicleStatus")
+        state = tn.create_publisher(topics.PLANT_STATE.resolve(NS), topics.PLANT_STATE.typename)
+        imu = tn.create_publisher(twin_plant.PLANT_IMU.resolve(NS), twin_plant.PLANT_IMU.typename)
+        time.sleep(0.3)
+        state.publish(VS(header=msgs.header(time.time_ns(), ""), speed_mps=0.5, steering_angle_rad=0.3, gear=0,
+                         enabled=True, manual_mode=False, estop=False, faults=0, battery_voltage_v=7.4))
+        deadline = time.monotonic() + 3
+        while not plant.has_state and time.monotonic() < deadline:
+            time.sleep(0.02)
+        bicycle = 0.5 * math.tan(0.3) / 0.325
+        assert plant.state().yaw_rate_radps == pytest.approx(bicycle, rel=1e-6)
+        for z in (0.42, float("nan")):
+            imu.publish(_imu(z))
+        while plant.imu_samples < 1 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        time.sleep(0.1)
+        st = plant.state()
+        assert plant.imu_samples == 1 and st.yaw_rate_radps == pytest.approx(0.42)
+        assert st.wheel_speed_rr_mps - st.wheel_speed_rl_mps == pytest.approx(0.20 * 0.42)
+        time.sleep(0.6)   # the gyro goes stale: back to the bicycle
+        assert plant.state().yaw_rate_radps == pytest.approx(bicycle, rel=1e-6)
