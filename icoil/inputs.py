@@ -121,14 +121,31 @@ class BoxVelocityEstimator:
         return out
 
 
-def parking_task(msg):
-    """icoil_msgs/ParkingTask -> icoil.co ParkingTask (goal pose, lot bounds)."""
+def parking_task(msg, centre_in_slot: bool = True):
+    """icoil_msgs/ParkingTask -> icoil.co ParkingTask (goal pose, lot bounds).
+
+    With ``centre_in_slot`` the controller aims at the slot's centre along the goal heading (the
+    footprint's centre on the slot centre: equal margins to the back curb and the open end)
+    instead of the task's goal depth, keeping the goal's lateral position and heading. The twin's
+    goal leaves 8 cm behind the car; an actuation delay of one 50 ms frame (the vcan HIL loop,
+    docs/hil.md) made the car stop up to 8.4 cm deeper than aimed and touch the curb. Success is
+    judged on the slot, not on the goal depth (docs/co.md)."""
     from icoil.co.controller import ParkingTask
+    from icoil.co.geometry import Footprint
 
     vals = (msg.goal.x, msg.goal.y, msg.goal.theta, msg.bounds_x_min, msg.bounds_x_max, msg.bounds_y_min,
             msg.bounds_y_max)
     if not all(math.isfinite(v) for v in vals):
         raise ValueError("parking task with non-finite values")
-    return ParkingTask(goal=Pose2D(x=msg.goal.x, y=msg.goal.y, yaw=msg.goal.theta),
+    gx, gy, gyaw = msg.goal.x, msg.goal.y, msg.goal.theta
+    slot = (msg.slot_center.x, msg.slot_center.y, msg.slot_depth_m)
+    if centre_in_slot and all(math.isfinite(v) for v in slot) and msg.slot_depth_m > 0:
+        fp = Footprint()
+        ux, uy = math.cos(gyaw), math.sin(gyaw)
+        # the footprint's centre lies (length/2 - rear overhang) ahead of base_link
+        ahead = fp.LENGTH_M / 2 - fp.REAR_OVERHANG_M
+        along = (msg.slot_center.x - gx) * ux + (msg.slot_center.y - gy) * uy - ahead
+        gx, gy = gx + along * ux, gy + along * uy
+    return ParkingTask(goal=Pose2D(x=gx, y=gy, yaw=gyaw),
                        lot=LotBounds(x_min=msg.bounds_x_min, x_max=msg.bounds_x_max,
                                      y_min=msg.bounds_y_min, y_max=msg.bounds_y_max))

@@ -42,3 +42,32 @@ def test_reappearing_under_a_new_id_ends_the_hold():
     cars = BoxVelocityEstimator()
     assert [b.id for b in cars.update(arr(0.15, [("c", "parked_car", 0.3, 0.0)]), ego)] == ["c"]
     assert cars.update(arr(0.20, []), ego) == []  # only moving classes are held
+
+
+def test_parking_task_aims_at_the_slot_centre_from_the_twins_message():
+    """The twin's task (goal 8 cm off the back curb) becomes a goal with equal margins front and
+    back; with centre_in_slot=False the task's goal is kept as sent."""
+    import math
+
+    from icoil.co.geometry import Footprint
+    from icoil.inputs import parking_task
+    from twin.config import TwinConfig
+    from twin.node import TwinNode
+    from twin.scenarios import make_scenario
+
+    cfg = TwinConfig()
+    sc = make_scenario("easy", 3)
+    from types import SimpleNamespace
+
+    # the twin node's own task builder, on just the state it reads
+    holder = SimpleNamespace(sim=SimpleNamespace(scenario=sc, config=cfg), frame_id=lambda f: f)
+    msg = TwinNode._task(holder, 0)
+    fp = Footprint()
+    kept = parking_task(msg, centre_in_slot=False)
+    assert (kept.goal.x, kept.goal.y, kept.goal.yaw) == pytest.approx(sc.goal_pose)
+    task = parking_task(msg)
+    assert task.goal.x == pytest.approx(msg.slot_center.x) and task.goal.yaw == pytest.approx(math.pi / 2)
+    rear_gap = task.goal.y - fp.REAR_OVERHANG_M - (msg.slot_center.y - msg.slot_depth_m / 2)
+    front_gap = (msg.slot_center.y + msg.slot_depth_m / 2) - (task.goal.y - fp.REAR_OVERHANG_M + fp.LENGTH_M)
+    assert rear_gap == pytest.approx(front_gap) and rear_gap > 0.12
+    assert task.goal.y > kept.goal.y  # shallower than the twin's goal
