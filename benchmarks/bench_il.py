@@ -4,7 +4,7 @@ Run: ``.venv/bin/python benchmarks/bench_il.py [--frames 2000] [--sizes 64 96] [
 
 Each variant of icoil.il.infer.ILPolicy classifies the same random uint8 BEV images one at a
 time (``predict``: input checks, uint8 -> float, the network, float64 softmax, argmax), with
-``torch.set_num_threads(1)``. Rates are 1 / latency: p50 from the median latency, p99 from the
+``torch.set_num_threads(1)`` (``onnxruntime``: one intra-op thread, the cast inside the graph). Rates are 1 / latency: p50 from the median latency, p99 from the
 99th-percentile latency (the slow tail). Outputs are checked against eager first.
 """
 
@@ -70,7 +70,8 @@ def main() -> None:
             policy = ILPolicy(ck, variant=variant)
             err = float(np.max(np.abs(policy.logits(bevs) - ref)))
             p50, p99 = bench(policy, bevs, args.frames)
-            print(f"{spec.height_px:>3}x{spec.width_px:<3} {variant:<38} {p50:>8.0f} {p99:>8.0f} {err:>12.1e}")
+            name = variant if policy.backend == variant else f"{variant} (ran {policy.backend})"
+            print(f"{spec.height_px:>3}x{spec.width_px:<3} {name:<38} {p50:>8.0f} {p99:>8.0f} {err:>12.1e}")
 
 
 if __name__ == "__main__":

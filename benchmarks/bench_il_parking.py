@@ -2,13 +2,17 @@
 matrix and its batch-1 inference time on one core.
 
     python benchmarks/bench_il_parking.py [--levels easy normal hard] [--episodes 50] [--seed 1000]
-                                          [--model PATH] [--timeout 60] [--heldout DIR] [--skip-parking]
-                                          [--skip-timing]
+                                          [--round 5] [--model PATH] [--timeout 60] [--heldout DIR]
+                                          [--compute-latency measured|zero]
+                                          [--skip-parking] [--skip-timing] [--out DIR] [--summary DIR]
 
-Parking: per level, a router, `icoil perceive` (BEV from the four cameras), `icoil drive --mode il`
-and `icoil twin --lockstep --episodes N` (measured compute latency) as separate processes; seeds
-1000.. (the shipped model was trained on seeds < 1000 only). Prints the success rate,
-collisions, timeouts and parking times per level.
+Parking: a router, `icoil perceive` (BEV from the four cameras), `icoil drive --mode il` and
+`icoil twin --lockstep --episodes N` (measured compute latency) as separate processes, per level
+and round; seeds 1000.. (the shipped model was trained on seeds < 1000 only). The seeds run in
+rounds of `--round` seeds, each round on every level in turn, so a run stopped early has the
+same seeds on every level after each complete round (the cumulative table is printed after each
+round; `--summary DIR [DIR ...]` rebuilds it from the records of one or more runs). Prints the success rate, collisions,
+timeouts and parking times (mean, max, min over the successes) per level.
 
 Held-out confusion matrix: on a dataset collected at evaluation seeds (`--heldout DIR`, e.g.
 `icoil collect --out out/il_heldout --seeds 1000:1006`), rows the expert's class, columns IL's.
@@ -39,7 +43,9 @@ def icoil(*args: str, **kw) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "keyspace.cli_main", *args], **kw)
 
 
-def run_level(level: str, episodes: int, seed: int, model: str | None, timeout_s: float, out: Path) -> list[dict]:
+def run_level(level: str, episodes: int, seed: int, model: str | None, timeout_s: float, out: Path,
+              compute_latency: str = "measured") -> list[dict]:
+    """Episodes ``seed .. seed + episodes - 1`` of ``level``; the records go to ``out/<level>_<seed>.json``."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         ep = f"tcp/127.0.0.1:{s.getsockname()[1]}"
@@ -50,9 +56,10 @@ def run_level(level: str, episodes: int, seed: int, model: str | None, timeout_s
         drive = ["drive", "--mode", "il", "--connect", ep, "-q"] + (["--model", model] if model else [])
         procs.append(icoil(*drive, stderr=subprocess.DEVNULL))
         time.sleep(2.0)
-        rec = out / f"{level}.json"
+        rec = out / f"{level}_{seed}.json"
         twin = icoil("twin", "--level", level, "--seed", str(seed), "--episodes", str(episodes), "--lockstep",
-                     "--command-wait", "5", "--timeout", str(timeout_s), "--connect", ep, "--out", str(rec), "-q",
+                     "--command-wait", "5", "--timeout", str(timeout_s), "--compute-latency", compute_latency,
+                     "--connect", ep, "--out", str(rec), "-q",
                      stderr=subprocess.DEVNULL)
         twin.wait()
         data = json.loads(rec.read_text())
@@ -66,21 +73,48 @@ def run_level(level: str, episodes: int, seed: int, model: str | None, timeout_s
                 p.kill()
 
 
-def parking(args, out: Path) -> None:
-    print(f"IL-only parking, seeds {args.seed}..{args.seed + args.episodes - 1}, timeout {args.timeout:g} s sim, "
-          f"records in {out}")
-    print(f"{'level':<8} {'episodes':>8} {'success':>8} {'collisions':>10} {'timeouts':>8} "
+def table(records: dict[str, list[dict]], walls: dict[str, float]) -> None:
+    print(f"{'level':<8} {'episodes':>8} {'seeds':>11} {'success':>8} {'collisions':>14} {'timeouts':>8} "
           f"{'time mean':>9} {'max':>6} {'min':>6}  wall")
-    for level in args.levels:
-        t0 = time.perf_counter()
-        recs = run_level(level, args.episodes, args.seed, args.model, args.timeout, out)
-        wall = time.perf_counter() - t0
+    for level, recs in records.items():
+        if not recs:
+            continue
         ok = [r["parking_time_s"] for r in recs if r["outcome"] == "success"]
         col = sum(r["outcome"] == "collision" for r in recs)
+        ped = sum(r["outcome"] == "collision" and any(c.get("kind") == "pedestrian" for c in r.get("collisions", []))
+                  for r in recs)
         tout = sum(r["outcome"] == "timeout" for r in recs)
+        seeds = sorted(r["seed"] for r in recs)
         stats = (f"{statistics.mean(ok):9.2f} {max(ok):6.2f} {min(ok):6.2f}" if ok else f"{'-':>9} {'-':>6} {'-':>6}")
-        print(f"{level:<8} {len(recs):>8} {len(ok) / len(recs):>8.0%} {col:>10} {tout:>8} {stats}  {wall:.0f} s",
-              flush=True)
+        print(f"{level:<8} {len(recs):>8} {f'{seeds[0]}..{seeds[-1]}':>11} {len(ok) / len(recs):>8.0%} "
+              f"{f'{col} ({ped} ped)':>14} {tout:>8} {stats}  {walls.get(level, 0.0):.0f} s", flush=True)
+
+
+def load_records(out: Path, levels: list[str]) -> dict[str, list[dict]]:
+    records: dict[str, list[dict]] = {level: [] for level in levels}
+    for f in sorted(out.glob("*_*.json")):
+        level = f.stem.rsplit("_", 1)[0]
+        if level in records:
+            data = json.loads(f.read_text())
+            records[level] += data if isinstance(data, list) else [data]
+    return records
+
+
+def parking(args, out: Path) -> None:
+    print(f"IL-only parking, seeds {args.seed}..{args.seed + args.episodes - 1} in rounds of {args.round}, "
+          f"timeout {args.timeout:g} s sim, compute latency {args.compute_latency}, records in {out}", flush=True)
+    records: dict[str, list[dict]] = {level: [] for level in args.levels}
+    walls: dict[str, float] = {level: 0.0 for level in args.levels}
+    stop = args.seed + args.episodes
+    for first in range(args.seed, stop, args.round):
+        n = min(args.round, stop - first)
+        for level in args.levels:
+            t0 = time.perf_counter()
+            records[level] += run_level(level, n, first, args.model, args.timeout, out, args.compute_latency)
+            walls[level] += time.perf_counter() - t0
+        load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+        print(f"after seeds {args.seed}..{first + n - 1} (load {load:.1f}):", flush=True)
+        table(records, walls)
 
 
 def confusion(args) -> None:
@@ -94,7 +128,12 @@ def confusion(args) -> None:
         return
     arrays = load_dataset(args.heldout)
     pol = ILPolicy(load_checkpoint(args.model))
-    pred = np.concatenate([pol.logits(arrays.bev[i:i + 512]).argmax(axis=1) for i in range(0, len(arrays), 512)])
+    logits = np.concatenate([pol.logits(arrays.bev[i:i + 512]) for i in range(0, len(arrays), 512)])
+    pred = logits.argmax(axis=1)
+    eager = ILPolicy(pol_ck := load_checkpoint(args.model), variant="eager")
+    ref = np.concatenate([eager.logits(arrays.bev[i:i + 512]) for i in range(0, len(arrays), 512)])
+    print(f"held-out, {pol.backend} against eager: max |logit difference| {np.max(np.abs(logits - ref)):.1e}, "
+          f"same argmax on {np.mean(pred == ref.argmax(axis=1)):.2%} of {len(arrays)} images ({pol_ck.path})")
     truth = arrays.action.astype(np.int64)
     m = confusion_matrix(truth, pred, pol.action_table.num_classes)
     labels = [pol.action_table.label(i) for i in range(pol.action_table.num_classes)]
@@ -109,6 +148,11 @@ def confusion(args) -> None:
 
 
 def inference(args) -> None:
+    """p50 / p99 / p99.9 of ``predict`` and the node's ``decide_image`` per variant, in one process.
+
+    The variants are timed in interleaved blocks (``--inference-blocks``), so a change of load
+    on this shared machine hits them alike; the process is pinned to one core, torch on one thread.
+    """
     import torch
 
     from icoil.il.node import ILControllerPolicy
@@ -117,23 +161,39 @@ def inference(args) -> None:
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     except (AttributeError, OSError):
         pass
-    pol = ILControllerPolicy(args.model, num_threads=1)
+    pols = {v: ILControllerPolicy(args.model, variant=v, num_threads=1) for v in args.variants}
     rng = np.random.default_rng(0)
     small = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
     big = rng.integers(0, 256, (160, 160, 3), dtype=np.uint8)
-    print(f"inference, batch 1, torch threads {torch.get_num_threads()}, variant {pol.il.variant}, "
-          f"{args.inference_frames} frames:")
-    for name, fn in (("ILPolicy.predict 64x64", lambda: pol.il.predict(small)),
-                     ("node decide_image 160x160 (resize + predict)", lambda: pol.decide_image(big))):
-        for _ in range(200):
+    ref = pols[args.variants[0]].il.logits(small[None])
+    load0 = os.getloadavg()[0]
+    print(f"inference, batch 1, torch threads {torch.get_num_threads()}, one core, gc frozen, "
+          f"{args.inference_frames} frames per case in {args.inference_blocks} interleaved blocks, "
+          f"load {load0:.2f} at start:")
+    cases = [(f"{v}: predict 64x64", lambda p=p: p.il.predict(small)) for v, p in pols.items()]
+    cases += [(f"{v}: decide_image 160x160", lambda p=p: p.decide_image(big)) for v, p in pols.items()]
+    for name, fn in cases:
+        for _ in range(300):
             fn()
-        t = np.empty(args.inference_frames)
-        for i in range(t.size):
-            t0 = time.perf_counter_ns()
-            fn()
-            t[i] = time.perf_counter_ns() - t0
-        p50, p99 = np.percentile(t, 50) / 1e3, np.percentile(t, 99) / 1e3
-        print(f"  {name:<46} p50 {p50:7.1f} us ({1e6 / p50:6.0f} Hz)   p99 {p99:7.1f} us ({1e6 / p99:6.0f} Hz)")
+    per_block = max(1, args.inference_frames // args.inference_blocks)
+    times: dict[str, list[np.ndarray]] = {name: [] for name, _ in cases}
+    for _ in range(args.inference_blocks):
+        for name, fn in cases:
+            t = np.empty(per_block)
+            for i in range(per_block):
+                t0 = time.perf_counter_ns()
+                fn()
+                t[i] = time.perf_counter_ns() - t0
+            times[name].append(t)
+    for name, _ in cases:
+        t = np.concatenate(times[name]) / 1e3
+        p50, p99, p999 = np.percentile(t, [50, 99, 99.9])
+        print(f"  {name:<50} p50 {p50:7.1f} us ({1e6 / p50:5.0f} Hz)  p99 {p99:7.1f} us ({1e6 / p99:5.0f} Hz)"
+              f"  p99.9 {p999:7.1f} us")
+    for v, p in pols.items():
+        diff = float(np.max(np.abs(p.il.logits(small[None]) - ref)))
+        print(f"  {v}: runs as {p.il.backend}, max |logit - {args.variants[0]}| = {diff:.1e}")
+    print(f"  load {load0:.2f} -> {os.getloadavg()[0]:.2f}")
 
 
 def main() -> int:
@@ -145,10 +205,24 @@ def main() -> int:
     ap.add_argument("--timeout", type=float, default=60.0, help="episode timeout, sim seconds (twin default 60)")
     ap.add_argument("--heldout", default="out/il_heldout", help="held-out dataset for the confusion matrix")
     ap.add_argument("--inference-frames", type=int, default=5000)
+    ap.add_argument("--inference-blocks", type=int, default=10)
+    ap.add_argument("--variants", nargs="+", default=["torchscript_optimized", "onnxruntime"],
+                    help="inference variants to time (the first is the reference for the logit check)")
+    ap.add_argument("--compute-latency", choices=["measured", "zero"], default="measured",
+                    help="twin lockstep: commands act after the measured wall time (load-dependent) or at once")
+    ap.add_argument("--round", type=int, default=5, help="seeds per round (every level runs each round)")
+    ap.add_argument("--summary", metavar="DIR", nargs="+", help="only print the table of the records in DIR(s)")
     ap.add_argument("--skip-parking", action="store_true", help="only the confusion matrix and the timing")
     ap.add_argument("--skip-timing", action="store_true", help="no inference timing")
     ap.add_argument("--out", help="folder for the episode records (default: a temporary one)")
     args = ap.parse_args()
+    if args.summary:
+        records: dict[str, list[dict]] = {level: [] for level in args.levels}
+        for d in args.summary:
+            for level, recs in load_records(Path(d), args.levels).items():
+                records[level] += recs
+        table(records, {})
+        return 0
     print(f"machine: {platform.platform()} | {platform.processor() or platform.machine()} | "
           f"cpus {os.cpu_count()} | python {platform.python_version()}")
     from icoil.il.model import load_checkpoint

@@ -10,7 +10,11 @@ runs it, never in the weights:
 - ``torchscript``: ``torch.jit.trace`` + ``torch.jit.freeze`` (constants folded);
 - ``torchscript_channels_last``: the traced, frozen network on channels-last input;
 - ``torchscript_optimized`` (and ``..._channels_last``): traced, frozen, then
-  ``torch.jit.optimize_for_inference`` (oneDNN convolutions, fused conv + ReLU).
+  ``torch.jit.optimize_for_inference`` (oneDNN convolutions, fused conv + ReLU);
+- ``onnxruntime``: the network exported to ONNX in memory, the uint8 HWC image fed straight
+  to the graph (permute and cast inside), one intra-op thread (:mod:`icoil.il.ort_backend`).
+  Without onnxruntime/onnx, or if the export fails, it logs a warning and runs
+  ``torchscript_optimized`` instead (:attr:`ILPolicy.backend` says which runs).
 
 TorchScript is deprecated in recent PyTorch (its warnings are silenced here); if tracing fails
 the policy logs a warning and runs the network eagerly, with the same outputs.
@@ -34,6 +38,7 @@ import torch
 from icoil.il.actions import ActionCommand, ActionTable
 from icoil.il.errors import ILError, InvalidInputError
 from icoil.il.model import Checkpoint, ILNet
+from icoil.il.ort_backend import OrtUnavailable, build_ort_runner
 
 __all__ = ["VARIANTS", "DEFAULT_VARIANT", "ILPrediction", "ILPolicy", "softmax64"]
 
@@ -47,8 +52,10 @@ VARIANTS = (
     "torchscript_channels_last",
     "torchscript_optimized",
     "torchscript_optimized_channels_last",
+    "onnxruntime",
 )
-DEFAULT_VARIANT = "torchscript_optimized"
+DEFAULT_VARIANT = "onnxruntime"
+_ORT_FALLBACK = "torchscript_optimized"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -84,29 +91,40 @@ class ILPolicy:
         self.variant = variant
         self.action_table: ActionTable = checkpoint.action_table
         self.spec = checkpoint.config.input
-        self._channels_last = variant.endswith("channels_last")
+        self._hwc = tuple(self.spec.hwc)
         net: ILNet = copy.deepcopy(checkpoint.net).eval().cpu()
         for p in net.parameters():
             p.requires_grad_(False)
+        self._ort = None
+        if variant == "onnxruntime":
+            try:
+                self._ort = build_ort_runner(net, self._hwc)
+            except OrtUnavailable as exc:
+                _LOG.warning("%s; running %s instead", exc, _ORT_FALLBACK)
+                variant = _ORT_FALLBACK
+        #: the variant that actually runs (``variant`` unless onnxruntime fell back)
+        self.backend = variant
+        self._channels_last = variant.endswith("channels_last")
         if self._channels_last:
             net = net.to(memory_format=torch.channels_last)
-        self._fn = self._script(net) if variant.startswith("torchscript") else net
+        self._fn = self._script(net, variant) if variant.startswith("torchscript") else net
         self._grad_ctx = torch.no_grad if variant == "eager" else torch.inference_mode
 
-    def _script(self, net: ILNet):
+    def _script(self, net: ILNet, variant: str):
         """Trace and freeze ``net``; on failure (TorchScript is deprecated) fall back to eager."""
         example = self._to_tensor(np.zeros((1, *self.spec.hwc), dtype=np.uint8))
         try:
             with warnings.catch_warnings(), torch.no_grad():
                 warnings.simplefilter("ignore", DeprecationWarning)
                 fn = torch.jit.freeze(torch.jit.trace(net, example, check_trace=False).eval())
-                if "optimized" in self.variant:
+                if "optimized" in variant:
                     fn = torch.jit.optimize_for_inference(fn)
                 for _ in range(3):  # the profiling executor specialises on the first calls
                     fn(example)
             return fn
         except Exception as exc:  # noqa: BLE001 - any tracing failure leaves the eager network usable
-            _LOG.warning("TorchScript unavailable (%s); running %s eagerly", exc, self.variant)
+            _LOG.warning("TorchScript unavailable (%s); running %s eagerly", exc, variant)
+            self.backend = "eager"
             return net
 
     def _to_tensor(self, batch_hwc: np.ndarray) -> torch.Tensor:
@@ -116,6 +134,9 @@ class ILPolicy:
         return x.to(torch.float32)
 
     def _check(self, bev: np.ndarray, batched: bool) -> np.ndarray:
+        if (not batched and type(bev) is np.ndarray and bev.dtype == np.uint8 and bev.shape == self._hwc
+                and bev.flags.c_contiguous):
+            return bev  # the fast path of every control frame
         if not isinstance(bev, np.ndarray) or bev.dtype != np.uint8:
             raise InvalidInputError(f"BEV must be a uint8 numpy array, got {type(bev).__name__} "
                                     f"{getattr(bev, 'dtype', '')}")
@@ -129,14 +150,19 @@ class ILPolicy:
     def logits(self, bevs: np.ndarray) -> np.ndarray:
         """Float32 logits N x M for a uint8 batch N x H x W x C."""
         bevs = self._check(bevs, batched=True)
+        if self._ort is not None:
+            return self._ort(bevs)
         with self._grad_ctx():
             return self._fn(self._to_tensor(bevs)).numpy().copy()
 
     def predict(self, bev: np.ndarray) -> ILPrediction:
         """Classify one uint8 BEV image H x W x C (RGB, ego-centred)."""
         bev = self._check(bev, batched=False)
-        with self._grad_ctx():
-            out = self._fn(self._to_tensor(bev[None]))
-        probs = softmax64(out.numpy()[0])
+        if self._ort is not None:
+            logits = self._ort(bev[None])[0]
+        else:
+            with self._grad_ctx():
+                logits = self._fn(self._to_tensor(bev[None])).numpy()[0]
+        probs = softmax64(logits)
         index = int(np.argmax(probs))
         return ILPrediction(action_index=index, command=self.action_table.decode(index), probabilities=probs)

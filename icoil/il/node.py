@@ -20,6 +20,7 @@ out of :meth:`decide`.
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import time
@@ -68,9 +69,14 @@ class ILControllerPolicy:
     needs_bev = True
 
     def __init__(self, model_path: str | os.PathLike | None = None, *, variant: str = DEFAULT_VARIANT,
-                 num_threads: int | None = 1) -> None:
+                 num_threads: int | None = 1, freeze_gc: bool = True) -> None:
         self.checkpoint = load_checkpoint(model_path)  # raises at start-up when missing/incompatible
         self.il = ILPolicy(self.checkpoint, variant=variant, num_threads=num_threads)
+        if freeze_gc:
+            # Everything alive now (torch, the model, the modules: ~10^5 objects) moves to the
+            # permanent generation, so a later full collection no longer walks it inside a frame.
+            gc.collect()
+            gc.freeze()
         self.size_px = self.il.spec.height_px
         if self.il.spec.width_px != self.size_px or self.il.spec.channels != 3:
             from icoil.il.errors import IncompatibleModelError

@@ -67,3 +67,21 @@ def test_checkpoint_net_is_not_modified(checkpoint):
     ILPolicy(checkpoint, variant="torchscript_channels_last")
     after = checkpoint.net.state_dict()
     assert all(torch.equal(before[k], after[k]) and after[k].is_contiguous() for k in before)
+
+
+def test_onnxruntime_is_the_default_and_matches_eager_on_the_shipped_model():
+    ck = load_checkpoint()  # the shipped 64 x 64 model
+    ort_pol, eager = ILPolicy(ck), ILPolicy(ck, variant="eager")
+    assert DEFAULT_VARIANT == "onnxruntime" and ort_pol.backend == "onnxruntime"  # no silent fallback
+    rng = np.random.default_rng(3)
+    bevs = rng.integers(0, 256, (32, *ck.config.input.hwc), dtype=np.uint8)
+    bevs[:8] = bevs[:8] // 8 + 100  # smooth, low-contrast images too, near a real BEV's range
+    ref = eager.logits(bevs)
+    got = ort_pol.logits(bevs)
+    assert got.dtype == np.float32 and got.shape == ref.shape
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-5)
+    assert np.array_equal(got.argmax(axis=1), ref.argmax(axis=1))
+    for bev, want in zip(bevs[:4], ref[:4]):
+        pred = ort_pol.predict(bev)
+        np.testing.assert_allclose(pred.probabilities, softmax64(want), atol=1e-6)
+        assert pred.action_index == int(np.argmax(want))
