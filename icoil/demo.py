@@ -1,6 +1,8 @@
 """``icoil demo``: the main job. One lockstep parking episode in the twin, as a user would run
-it: the embedded router (started here when none answers), the twin and the controller as
-separate processes, every topic recorded to ``demo.mcap``, then the pictures and a summary."""
+it: the embedded router (started here when none answers), the twin, the perception node and the
+iCOIL controller (the shipped IL model, CO, HSA) as separate processes, every topic recorded to
+``demo.mcap``, then the pictures and a summary. ``--mode co --boxes ground-truth`` runs CO on
+the twin's ground truth instead."""
 
 from __future__ import annotations
 
@@ -21,8 +23,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="out", help="output folder (default out/)")
     p.add_argument("--level", default="normal", choices=("easy", "normal", "hard"))
     p.add_argument("--seed", type=int, default=7)
-    p.add_argument("--mode", default="co", help="controller mode (default co)")
-    p.add_argument("--boxes", default="ground-truth", choices=("ground-truth", "perception"))
+    p.add_argument("--mode", default="icoil", choices=("icoil", "il", "co"),
+                   help="controller mode (default icoil: IL and CO switched by HSA)")
+    p.add_argument("--boxes", default="perception", choices=("perception", "ground-truth"),
+                   help="obstacle boxes for CO: perception (default: cameras -> BEV -> detector) "
+                        "or the twin's ground truth")
     p.add_argument("--no-record", action="store_true", help="do not write demo.mcap")
     p.add_argument("--no-cameras", action="store_true", help="the twin renders no cameras (faster)")
     add_zenoh_args(p)
@@ -42,6 +47,11 @@ def main(argv: list[str] | None = None) -> int:
     from keyspace.session import ensure_router
 
     setup_logging(args)
+    needs_perception = args.boxes == "perception" or args.mode in ("icoil", "il")
+    if needs_perception and args.no_cameras:
+        print(f"icoil demo: --no-cameras leaves perception blind; mode {args.mode} with boxes {args.boxes} "
+              "needs the cameras (use --mode co --boxes ground-truth --no-cameras)", file=sys.stderr)
+        return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = session_config(args)
@@ -63,10 +73,25 @@ def main(argv: list[str] | None = None) -> int:
             procs = []
             twin_rc = None
             try:
-                if args.boxes == "perception":
+                if needs_perception:  # CO's boxes, or the BEV that IL reads
                     procs.append(_spawn(["perceive", "--ns", ns, *zargs]))
                 procs.append(_spawn(["drive", "--mode", args.mode, "--ns", ns, "--boxes", args.boxes, *zargs]))
-                time.sleep(1.0)  # let the controller declare its subscriptions
+                # the twin starts when the controller (and perception) listen: the task of frame 0
+                # would be lost to a controller still loading its model
+                from keyspace import topics
+                from keyspace.graph import wait_for_endpoints
+                from keyspace.keys import EntityKind
+
+                wanted = [(EntityKind.SUBSCRIPTION, topics.PARKING_TASK.resolve(ns)),
+                          (EntityKind.PUBLISHER, topics.CONTROL_CMD.resolve(ns))]
+                if needs_perception:
+                    wanted.append((EntityKind.PUBLISHER, topics.BEV_IMAGE.resolve(ns)))
+                missing = wait_for_endpoints(rec_node.session, cfg.domain_id, wanted, 120.0,
+                                             alive=lambda: all(p.poll() is None for p in procs))
+                if missing:
+                    print(f"icoil demo: the controller did not come up ({', '.join(t for _, t in missing)} "
+                          "missing)", file=sys.stderr)
+                    return 2
                 twin_args = ["twin", "--level", args.level, "--seed", str(args.seed), "--lockstep", "--ns", ns,
                              "--out", str(episode_json), "--progress", *zargs]
                 if args.no_cameras:

@@ -77,3 +77,25 @@ class GraphView:
 
 def _fqn(namespace: str, node: str) -> str:
     return ("" if namespace in ("", "/") else namespace) + "/" + node
+
+
+def wait_for_endpoints(session: zenoh.Session, domain_id: int, wanted: list[tuple[str, str]], timeout_s: float,
+                       alive=lambda: True) -> list[tuple[str, str]]:
+    """Wait until the graph has every (EntityKind, topic) in ``wanted`` (e.g. a subscription to
+    ``/twin/parking/task``), up to ``timeout_s`` or until ``alive()`` turns false (a child process
+    died). Returns what is still missing (empty: all there). Launchers use this instead of a fixed
+    sleep: a node that loads a model first declares its endpoints seconds later, and a sample
+    published before its subscription exists is not delivered to it."""
+    graph = GraphView(session, domain_id)
+    try:
+        def missing(g: GraphView) -> list[tuple[str, str]]:
+            have = {(e.kind, e.topic) for e in g.entities() if e.topic is not None}
+            return [w for w in wanted if w not in have]
+
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and alive():
+            if graph.wait_for(lambda g: not missing(g), min(0.5, max(0.0, deadline - time.monotonic()))):
+                return []
+        return missing(graph)
+    finally:
+        graph.close()

@@ -12,6 +12,8 @@ from .conftest import free_port
 
 
 def test_icoil_demo_parks_and_writes_its_outputs(tmp_path):
+    """The default: normal level, iCOIL with the shipped model, boxes and BEV from perception;
+    its recording re-simulates with zero divergence."""
     out = tmp_path / "out"
     endpoint = f"tcp/127.0.0.1:{free_port()}"  # no router there: the demo starts its own
     proc = subprocess.run([sys.executable, "-m", "keyspace.cli_main", "demo", "--out", str(out),
@@ -27,5 +29,11 @@ def test_icoil_demo_parks_and_writes_its_outputs(tmp_path):
     assert summary["recording"]["drops"] == 0
     topics = open_recording(out / "demo.mcap").topics()
     for t in ("/twin/odom", "/twin/control/cmd", "/twin/camera/front/image_raw", "/twin/icoil/status",
-              "/twin/ground_truth/detections"):
+              "/twin/ground_truth/detections", "/twin/perception/detections", "/twin/bev/image"):
         assert t in topics and topics[t].count > 0, t
+    assert summary["mode"] == "icoil" and summary["boxes"] == "perception" and summary["il_hz"] > 0
+    from replay.cli import resim_main
+
+    assert resim_main([str(out / "demo.mcap"), "--mode", "icoil", "--boxes", "perception", "--no-progress",
+                       "--out", str(tmp_path / "diff.json")]) == 0
+    assert json.loads((tmp_path / "diff.json").read_text())["frames"] > 100

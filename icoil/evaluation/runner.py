@@ -58,6 +58,28 @@ def _icoil(args: list[str], env: dict, log) -> subprocess.Popen:
                             stdout=log, stderr=subprocess.STDOUT)
 
 
+def _wait_for_controller(endpoint: str, task: "ChunkTask", procs: list, timeout_s: float = 120.0) -> list[str]:
+    """Wait until the controller (and perception) have declared their endpoints; returns the
+    topics still missing. A fixed sleep let the first episode start before an iCOIL controller
+    (model load, ONNX export, CasADi build) subscribed to the parking task."""
+    from keyspace import topics
+    from keyspace.graph import wait_for_endpoints
+    from keyspace.keys import EntityKind
+    from keyspace.session import SessionConfig, close_session, open_session
+
+    wanted = [(EntityKind.SUBSCRIPTION, topics.PARKING_TASK.resolve("/twin")),
+              (EntityKind.PUBLISHER, topics.CONTROL_CMD.resolve("/twin"))]
+    if task.needs_perception:
+        wanted.append((EntityKind.PUBLISHER, topics.DETECTIONS.resolve("/twin")))
+    session = open_session(SessionConfig(connect=(endpoint,), domain_id=task.domain_id))
+    try:
+        missing = wait_for_endpoints(session, task.domain_id, wanted, timeout_s,
+                                     alive=lambda: all(p.poll() is None for p in procs))
+    finally:
+        close_session(session)
+    return [t for _, t in missing]
+
+
 def run_chunk(task: ChunkTask) -> ChunkResult:
     """Run ``task``'s episodes; never raises (errors come back in ``ChunkResult.error``)."""
     from keyspace.session import EmbeddedRouter
@@ -78,7 +100,9 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
                 procs.append(_icoil(["perceive", "--ns", "/twin", *zargs], env, log))
             procs.append(_icoil(["drive", "--mode", task.method, "--ns", "/twin", "--boxes", task.boxes,
                                  "--stats-out", str(tmpd / "stats.json"), *task.extra_drive_args, *zargs], env, log))
-            time.sleep(1.5)
+            missing = _wait_for_controller(ep, task, procs)
+            if missing:
+                raise RuntimeError(f"the controller did not come up ({', '.join(missing)} missing)")
             seeds = list(task.seeds)
             for lo, hi in _runs(seeds):
                 args = ["twin", "--level", task.level, "--seed", str(lo), "--episodes", str(hi - lo + 1),
