@@ -80,23 +80,6 @@ class Publisher:
             self._pub.put(bytes(payload), attachment=att.encode())
         return seq
 
-    def has_subscribers(self) -> bool:
-        """Whether Zenoh knows of a subscriber matching this key (a sample put while it does not
-        is dropped at the publisher: the first samples after a subscriber appears can be lost)."""
-        try:
-            return bool(self._pub.matching_status.matching)
-        except Exception:  # an older zenoh without matching status: assume yes
-            return True
-
-    def wait_for_subscribers(self, timeout_s: float) -> bool:
-        """Wait up to ``timeout_s`` for :meth:`has_subscribers`; returns it."""
-        deadline = time.monotonic() + timeout_s
-        while not self.has_subscribers():
-            if time.monotonic() >= deadline:
-                return False
-            time.sleep(0.005)
-        return True
-
     def close(self) -> None:
         with contextlib.suppress(Exception):
             self._token.undeclare()
