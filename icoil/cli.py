@@ -19,8 +19,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hsa-config", metavar="FILE.toml", help="HSA thresholds for --mode icoil "
                    "(default: icoil/config/icoil.toml, written by icoil calibrate)")
     p.add_argument("--ns", default="/twin", help="vehicle namespace: /twin, /car, ... (default /twin)")
-    p.add_argument("--boxes", default="ground-truth", choices=("ground-truth", "perception"),
-                   help="obstacle boxes from the twin's ground truth or from `icoil perceive`")
+    p.add_argument("--boxes", default="perception", choices=("perception", "ground-truth"),
+                   help="obstacle boxes from `icoil perceive` (the default: what the car has) or from "
+                        "the twin's ground truth")
     p.add_argument("--model", metavar="PATH",
                    help="IL checkpoint for --mode il (default: the shipped icoil/il/models/default.pt, "
                         "or $ICOIL_IL_MODEL)")
