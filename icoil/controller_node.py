@@ -240,6 +240,11 @@ class ControllerNode:
         self.episodes: list[EpisodeStats] = []
         self._episode = EpisodeStats()
 
+    @property
+    def task(self):
+        """The parking task the controller works to (icoil.co ParkingTask, its goal where it aims), or None."""
+        return self._task_input.task
+
     def stop(self) -> None:
         self._stop.set()
 
