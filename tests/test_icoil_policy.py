@@ -6,7 +6,6 @@ import math
 
 import numpy as np
 import pytest
-import torch
 
 from keyspace import msgs
 from icoil.co.controller import ParkingTask
@@ -14,8 +13,7 @@ from icoil.co.geometry import Box, LotBounds, Pose2D
 from icoil.controller_node import Frame
 from icoil.hsa import HSAConfig, Mode
 from icoil.icoil_policy import ICOILPolicy, load_hsa_config, obstacle_distances
-from icoil.il.actions import ActionTable
-from icoil.il.model import ILNet, ILNetConfig, InputSpec, save_checkpoint
+from .helpers import tiny_il_checkpoint
 
 TASK = ParkingTask(goal=Pose2D(x=0.25, y=-0.67, yaw=math.pi / 2), lot=LotBounds())
 BOXES = [Box(x=-0.25, y=-0.42, yaw=math.pi / 2, length_m=0.46, width_m=0.29, kind="parked_car", id="1"),
@@ -24,10 +22,7 @@ BOXES = [Box(x=-0.25, y=-0.42, yaw=math.pi / 2, length_m=0.46, width_m=0.29, kin
 
 @pytest.fixture(scope="module")
 def model_path(tmp_path_factory):
-    torch.manual_seed(0)
-    net = ILNet(ILNetConfig(input=InputSpec(height_px=64, width_px=64), conv_channels=(4, 8, 8),
-                            fc_features=(16, 16, 16)))
-    return save_checkpoint(tmp_path_factory.mktemp("il") / "m.pt", net, ActionTable())
+    return tiny_il_checkpoint(tmp_path_factory.mktemp("il") / "m.pt")
 
 
 def frames(n):

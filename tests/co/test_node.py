@@ -16,6 +16,7 @@ from twin.config import TwinConfig
 from twin.node import TwinNode, TwinNodeConfig
 from twin.scenarios import make_scenario
 from twin.sim import TwinSim
+from ..helpers import parking_task_msg
 
 
 def test_co_node_parks_the_twin_in_lockstep(zenoh_config):
@@ -40,14 +41,6 @@ def test_co_node_parks_the_twin_in_lockstep(zenoh_config):
     assert 0.0 < record.position_error_m < 0.12
 
 
-def _task():
-    P2 = msgs.T("geometry_msgs/msg/Pose2D")
-    return msgs.T("icoil_msgs/msg/ParkingTask")(
-        header=msgs.header(0, "odom"), goal=P2(x=0.25, y=-0.67, theta=math.pi / 2),
-        slot_center=P2(x=0.25, y=-0.425, theta=math.pi / 2), slot_width_m=0.5, slot_depth_m=0.75,
-        bounds_x_min=-2.5, bounds_x_max=2.5, bounds_y_min=-0.8, bounds_y_max=1.8)
-
-
 def _boxes(stamp, nan=False):
     dets = [msgs.detection(stamp, "odom", -0.25, -0.42, math.pi / 2, 0.46, 0.29, "parked_car", 1.0, "1"),
             msgs.detection(stamp, "odom", 0.75, -0.42, math.pi / 2, 0.46, 0.29, "parked_car", 1.0, "2")]
@@ -69,7 +62,7 @@ def drive_frames(zenoh_config, boxes_flag: str, n: int = 6, nan_at: int | None =
         worker = threading.Thread(target=ctl.run, daemon=True)
         worker.start()
         time.sleep(0.5)
-        p_task.publish(_task())
+        p_task.publish(parking_task_msg())
         time.sleep(0.2)
         out = []
         for i in range(n):

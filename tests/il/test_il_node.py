@@ -10,18 +10,16 @@ import time
 
 import numpy as np
 import pytest
-import torch
 
 from keyspace import msgs, topics
 from keyspace.node import Node
 from icoil.controller_node import ControllerNode, ControllerNodeConfig, Frame
 from icoil.hsa import entropy
-from icoil.il.actions import ActionTable
 from icoil.il.collect import _rig
 from icoil.il.errors import IncompatibleModelError, ModelNotFoundError
-from icoil.il.model import ILNet, ILNetConfig, InputSpec, save_checkpoint
 from icoil.il.node import MODE_IL, MODE_STOP, ILControllerPolicy
 from icoil.perception.bev import BevTransformer
+from ..helpers import parking_task_msg, tiny_il_checkpoint
 
 
 @pytest.fixture(scope="module")
@@ -38,10 +36,7 @@ def rendered_bev():
 
 @pytest.fixture(scope="module")
 def model_path(tmp_path_factory):
-    torch.manual_seed(0)
-    net = ILNet(ILNetConfig(input=InputSpec(height_px=64, width_px=64), conv_channels=(4, 8, 8),
-                            fc_features=(16, 16, 16)))
-    return save_checkpoint(tmp_path_factory.mktemp("il") / "m.pt", net, ActionTable())
+    return tiny_il_checkpoint(tmp_path_factory.mktemp("il") / "m.pt")
 
 
 def _frame(bev_msg, stamp=50_000_000):
@@ -85,14 +80,6 @@ def test_missing_and_incompatible_models_fail_at_start_up(tmp_path, model_path):
         assert r.returncode != 0 and text in r.stderr, r.stderr
 
 
-def _task():
-    P2 = msgs.T("geometry_msgs/msg/Pose2D")
-    return msgs.T("icoil_msgs/msg/ParkingTask")(
-        header=msgs.header(0, "odom"), goal=P2(x=0.25, y=-0.67, theta=math.pi / 2),
-        slot_center=P2(x=0.25, y=-0.425, theta=math.pi / 2), slot_width_m=0.5, slot_depth_m=0.75,
-        bounds_x_min=-2.5, bounds_x_max=2.5, bounds_y_min=-0.8, bounds_y_max=1.8)
-
-
 def test_il_node_on_the_key_space_publishes_command_and_probabilities(zenoh_config, rendered_bev, model_path):
     ns = "/twin"
     pol = ILControllerPolicy(model_path)
@@ -106,7 +93,7 @@ def test_il_node_on_the_key_space_publishes_command_and_probabilities(zenoh_conf
         worker = threading.Thread(target=ctl.run, daemon=True)
         worker.start()
         time.sleep(0.5)
-        pubs[topics.PARKING_TASK].publish(_task())
+        pubs[topics.PARKING_TASK].publish(parking_task_msg())
         time.sleep(0.2)
         got_cmd = got_p = None
         for i in range(3):

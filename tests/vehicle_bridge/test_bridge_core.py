@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from vehicle_bridge import BridgeCore, EcuCore, GateState, StopReason, frame_checksum
+from vehicle_bridge import BridgeCore, EcuCore, GateState, StopReason
 from vehicle_bridge.codec import CanFrame
 
 MS = 1_000_000

@@ -4,7 +4,6 @@ feedback to odometry/status/diagnostics, enable policy, liveliness, a killed con
 from __future__ import annotations
 
 import math
-import os
 import signal
 import subprocess
 import sys
@@ -16,7 +15,6 @@ import can
 import pytest
 
 from keyspace import msgs, topics, types
-from keyspace.keys import data_key
 from keyspace.node import Node
 from vehicle_bridge import BridgeConfig, BusConfig, EcuCore, EcuRunner, GateConfig, KinematicPlant
 from vehicle_bridge.node import BridgeNode, BridgeNodeConfig, TappedBridgeCore

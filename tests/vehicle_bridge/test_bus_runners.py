@@ -95,6 +95,27 @@ def drive_frames(listener, until_s):
     return out
 
 
+def stop_latencies(br, listener, trials: int = 3) -> list[float]:
+    """Seconds from the last command to the first stop frame on the bus, per trial, sorted
+    (median of 3: one scheduling hiccup on a loaded host is not a bug). Re-enables between trials."""
+    latencies = []
+    for trial in range(trials):
+        if trial:
+            assert br.enable()
+            for _ in range(4):
+                br.submit_command(0.6, -0.5, 0.0)
+                time.sleep(0.05)
+        while listener.recv(0.0) is not None:
+            pass
+        br.submit_command(0.6, -0.5, 0.0)
+        t_last = time.monotonic()
+        stops = [t for t, s in drive_frames(listener, t_last + 0.3)
+                 if s["ENABLE"] == 0 and s["THROTTLE"] == 0 and s["BRAKE"] == 1]
+        assert stops, "no stop frame after the last command"
+        latencies.append(stops[0] - t_last)
+    return sorted(latencies)
+
+
 def test_hil_virtual_bus_closed_loop(channel):
     """Silent until enabled, moves on command, feedback follows, stop < 100 ms after the last
     command, e-stop latches, and exit leaves the car stopped."""
@@ -119,23 +140,7 @@ def test_hil_virtual_bus_closed_loop(channel):
         assert (st.x_m, st.y_m, st.yaw_rad) == pytest.approx((true.x_m, true.y_m, true.yaw_rad),
                                                              abs=0.05)
 
-        latencies = []
-        for trial in range(3):  # median of 3: one scheduling hiccup on a loaded host is not a bug
-            if trial:
-                assert br.enable()
-                for _ in range(4):
-                    br.submit_command(0.6, -0.5, 0.0)
-                    time.sleep(0.05)
-            while listener.recv(0.0) is not None:
-                pass
-            br.submit_command(0.6, -0.5, 0.0)
-            t_last = time.monotonic()
-            frames = drive_frames(listener, t_last + 0.3)
-            stops = [t for t, s in frames
-                     if s["ENABLE"] == 0 and s["THROTTLE"] == 0 and s["BRAKE"] == 1]
-            assert stops, "no stop frame after the last command"
-            latencies.append(stops[0] - t_last)
-        latencies.sort()
+        latencies = stop_latencies(br, listener)
         assert latencies[1] <= 0.100 and latencies[2] < 0.2, f"stop latencies {latencies}"
         assert br.diagnostics()["stale"] == 3
         assert wait_for(lambda: abs(ecu.plant_state().speed_mps) < 1e-6)

@@ -3,7 +3,6 @@ safety configs, and the launcher's refusal to run without a set-up."""
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import pytest
 

@@ -17,7 +17,7 @@ from vehicle_bridge.plant import KinematicPlant
 from vehicle_bridge.rates import PROFILES, bridge_config, ecu_config, profile_periods
 from vehicle_bridge.safety import GateConfig
 
-from .test_bus_runners import drive_frames, wait_for
+from .test_bus_runners import stop_latencies, wait_for
 
 
 def test_codec_period_overrides_and_their_checks():
@@ -90,22 +90,7 @@ def test_hil_profile_closed_loop_stops_within_100_ms(channel):
         st, true = br.vehicle_state(), ecu.plant_state()
         assert true.speed_mps == pytest.approx(0.6, abs=0.01) and ecu.core.safety.engaged
         assert (st.x_m, st.y_m, st.yaw_rad) == pytest.approx((true.x_m, true.y_m, true.yaw_rad), abs=0.05)
-        latencies = []
-        for trial in range(3):
-            if trial:
-                assert br.enable()
-                for _ in range(4):
-                    br.submit_command(0.6, -0.5, 0.0)
-                    time.sleep(0.05)
-            while listener.recv(0.0) is not None:
-                pass
-            br.submit_command(0.6, -0.5, 0.0)
-            t_last = time.monotonic()
-            stops = [t for t, s in drive_frames(listener, t_last + 0.3)
-                     if s["ENABLE"] == 0 and s["THROTTLE"] == 0 and s["BRAKE"] == 1]
-            assert stops, "no stop frame after the last command"
-            latencies.append(stops[0] - t_last)
-        latencies.sort()
+        latencies = stop_latencies(br, listener)
         assert latencies[1] <= 0.100 and latencies[2] < 0.2, f"stop latencies {latencies}"
 
 
