@@ -346,6 +346,8 @@ class ControllerNode:
         values = {"frames": self.frames, "stale_inputs": self.stale_inputs, "invalid_boxes": self.estimator.invalid,
                   "bad_task": self.bad_task, "no_task_frames": self.no_task_frames, "errors": self.errors,
                   "malformed_odom": self.s_odom.malformed, "malformed_boxes": self.s_boxes.malformed}
-        level = 0 if not (self.errors or self.estimator.invalid or self.bad_task) else 1
+        policy_counts = self.policy.counters() if hasattr(self.policy, "counters") else {}
+        values.update(policy_counts)
+        level = 0 if not (self.errors or self.estimator.invalid or self.bad_task or any(policy_counts.values())) else 1
         self.p_diag.publish(msgs.diagnostic_array(stamp, [(level, f"{self.node.name}: inputs", "controller inputs",
                                                            "icoil", values)]), stamp)

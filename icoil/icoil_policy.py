@@ -82,6 +82,9 @@ class ICOILPolicy:
         self.co.reset()
         self.hsa.reset()
 
+    def counters(self) -> dict[str, int]:
+        return self.co.counters()
+
     def decide(self, frame: Frame) -> Decision:
         d_il = self.il.decide(frame)
         probs = d_il.extra.get("probabilities")  # None without a BEV: HSA counts it as maximal uncertainty

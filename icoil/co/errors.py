@@ -25,3 +25,7 @@ class ConfigError(COError, ValueError):
 
 class PlanningError(COError, RuntimeError):
     """The reference planner found no collision-free path."""
+
+
+class SolveTimeoutError(COError, TimeoutError):
+    """A solver call ran past its wall-clock bound and was abandoned."""

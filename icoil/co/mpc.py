@@ -16,6 +16,12 @@ continued as minus the squared penetration depth so the solver is pushed out); b
 box moved at its constant velocity for k dt seconds. Obstacle slots are padded with far-away
 dummies to the next size in ``obstacle_buckets``; one compiled solver per bucket, built lazily.
 The solver is FATROP (stage-wise structure, DESIGN.md section 9) with IPOPT as fallback.
+
+Every solver call is bounded by ``max_solve_s`` of wall time (IPOPT also gets it as its own
+``max_wall_time``): FATROP has no time limit, and once, under perception boxes, it spent 20+
+minutes in one restoration phase despite ``max_iter``. A call past the bound is abandoned
+(:mod:`icoil.co.deadline`), returns status ``solver_timeout`` (the controller brakes), and that
+solver is not used again by this MPC: the other one takes over. ``solver_timeouts`` counts them.
 """
 
 from __future__ import annotations
@@ -27,6 +33,8 @@ import time
 import casadi as ca
 import numpy as np
 
+from icoil.co.deadline import DeadlineRunner
+from icoil.co.errors import SolveTimeoutError
 from icoil.co.geometry import Footprint, LotBounds, box_distance, boxes_to_rows, wall_clearance
 
 __all__ = ["MPCConfig", "MPCResult", "MPC", "NX", "NU"]
@@ -64,6 +72,7 @@ class MPCConfig:
     constraint_tol_m: float = 2e-3  # accepted violation when checking a returned plan
     mu_init: float = 1e-4
     jit: bool = False               # compile the NLP functions to C (needs a C compiler)
+    max_solve_s: float | None = 1.0  # wall-clock bound on one solver call (None: unbounded)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -168,6 +177,8 @@ class _Problem:
             opts = {"print_time": False,
                     "ipopt": {"print_level": 0, "max_iter": cfg.max_iter, "tol": cfg.tol,
                               "sb": "yes", "warm_start_init_point": "yes", "mu_init": cfg.mu_init}}
+            if cfg.max_solve_s is not None:
+                opts["ipopt"]["max_wall_time"] = float(cfg.max_solve_s)
         if cfg.jit:
             opts.update({"jit": True, "compiler": "shell",
                          "jit_options": {"flags": ["-O1"], "verbose": False}})
@@ -182,6 +193,9 @@ class MPC:
         self.cfg, self.fp = cfg, fp
         self._problems: dict[tuple[str, int], _Problem] = {}
         self._warm: np.ndarray | None = None   # (H+1, NX+NU) last accepted solution
+        self._runner = DeadlineRunner("mpc-solve")
+        self.benched: set[str] = set()            # solvers dropped after a timeout
+        self.solver_timeouts = 0
 
     def reset(self) -> None:
         """Forget the warm start (after a fallback, a replan or a segment switch)."""
@@ -250,6 +264,9 @@ class MPC:
         order = [solver or cfg.solver]
         if cfg.fallback_solver and solver is None:
             order.append("ipopt" if order[0] == "fatrop" else "fatrop")
+        order = [n for n in order if n not in self.benched]
+        if not order:
+            return MPCResult(False, "no_solver", *empty, time.perf_counter() - t0, "none", len(rows))
         res = None
         for name in order:
             res = self._solve_with(name, state, ref, rows, lot, direction, t0)
@@ -313,9 +330,21 @@ class MPC:
         lbx, ubx, lbg, ubg = self._bounds(prob, state, lot, direction)
         self._relax_close_pairs(prob, state, obs, lbg)
         z0 = np.clip(z0, lbx, ubx)
+        def call():
+            return prob.solver(x0=z0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg), prob.solver.stats()
+
         try:
-            sol = prob.solver(x0=z0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
-            stats = prob.solver.stats()
+            sol, stats = self._runner.run(call, cfg.max_solve_s)
+        except SolveTimeoutError as exc:
+            # the abandoned call still owns this solver's memory: never touch it again
+            self.solver_timeouts += 1
+            self.benched.add(name)
+            for key in [k for k in self._problems if k[0] == name]:
+                del self._problems[key]
+            log.error("MPC %s solve timed out (%d obstacles, state %s): %s; %s is not used again",
+                      name, len(rows), np.round(state, 3).tolist(), exc, name)
+            return MPCResult(False, "solver_timeout", np.zeros((H + 1, NX)), np.zeros((H, NU)),
+                             time.perf_counter() - t0, name, len(rows))
         except RuntimeError as exc:   # CasADi raises on NaN in user functions
             return MPCResult(False, f"solver_error: {exc}", np.zeros((H + 1, NX)),
                              np.zeros((H, NU)), time.perf_counter() - t0, name, len(rows))

@@ -24,6 +24,10 @@ class COPolicy:
         self.controller.reset()
         self._path_id = None
 
+    def counters(self) -> dict[str, int]:
+        """Counts the node reports on /diagnostics (a solver call abandoned past its bound)."""
+        return {"solver_timeouts": self.controller.mpc.solver_timeouts}
+
     def decide(self, frame: Frame) -> Decision:
         t0 = time.perf_counter()
         cmd, st = self.controller.step(frame.stamp_ns, frame.ego, frame.boxes, frame.task)

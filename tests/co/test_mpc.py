@@ -94,3 +94,42 @@ def test_controller_brakes_on_infeasible_start_and_bad_input():
     assert cmd.brake == 1.0 and cmd.throttle == 0.0 and not st.mpc_ok
     cmd, st = ctl.step(50_000_000, (math.nan, 1.0, 0.0, 0.0, None), boxes, task)
     assert cmd.brake == 1.0 and cmd.throttle == 0.0 and st.phase == "invalid_input"
+
+
+def test_deadline_runner_abandons_a_stuck_call_and_goes_on():
+    import threading
+    import time
+
+    from icoil.co.deadline import DeadlineRunner
+    from icoil.co.errors import SolveTimeoutError
+
+    runner, release = DeadlineRunner("t"), threading.Event()
+    assert runner.run(lambda: 41 + 1, 1.0) == 42
+    t0 = time.perf_counter()
+    with pytest.raises(SolveTimeoutError):
+        runner.run(lambda: release.wait(30.0), 0.05)
+    assert time.perf_counter() - t0 < 5.0 and runner.abandoned == 1
+    assert runner.run(lambda: "fresh worker", 1.0) == "fresh worker"  # the stuck one is not reused
+    with pytest.raises(ZeroDivisionError):
+        runner.run(lambda: 1 / 0, 1.0)
+    release.set()
+
+
+def test_a_solve_past_its_wall_time_bound_is_abandoned_and_the_other_solver_takes_over():
+    import dataclasses
+
+    boxes = [parked_car(3)]
+    state = np.array([0.6, 1.4, 0.0, 0.0, 0.0])
+    ref = straight_ref(0.6, 1.4)
+    m = MPC(MPCConfig(max_solve_s=1e-6))           # no solver call finishes in a microsecond
+    res = m.solve(state, ref, boxes, LOT, solver="fatrop")
+    assert not res.ok and res.status == "solver_timeout" and m.benched == {"fatrop"}
+    assert m.solver_timeouts == 1
+    m.cfg = dataclasses.replace(m.cfg, max_solve_s=30.0)
+    res = m.solve(state, ref, boxes, LOT)              # fatrop is benched: IPOPT answers
+    assert res.ok and res.solver == "ipopt"
+    m.cfg = dataclasses.replace(m.cfg, max_solve_s=1e-6)
+    assert m.solve(state, ref, boxes, LOT).status == "solver_timeout"
+    assert m.benched == {"fatrop", "ipopt"}
+    res = m.solve(state, ref, boxes, LOT)
+    assert not res.ok and res.status == "no_solver"     # the controller brakes on not-ok
