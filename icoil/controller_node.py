@@ -175,6 +175,14 @@ class StampBuffer:
                 self._items.popitem(last=False)
             self._cond.notify_all()
 
+    def drop_after(self, stamp: int) -> int:
+        """Forget messages stamped after ``stamp`` (at a new episode: the old one's); returns how many."""
+        with self._cond:
+            old = [s for s in self._items if s > stamp]
+            for s in old:
+                del self._items[s]
+            return len(old)
+
     def latest(self):
         with self._cond:
             return next(reversed(self._items.items())) if self._items else None
@@ -277,6 +285,11 @@ class ControllerNode:
             self.end_episode()
             self.policy.reset()
             self.estimator.reset()
+            # the last episode's boxes and BEVs are stamped later than this frame: never use them
+            horizon = stamp + int(cfg.same_clock_s * 1e9)
+            self.boxes_by_stamp.drop_after(horizon)
+            if self.s_bev is not None:
+                self.bev_by_stamp.drop_after(horizon)
         elif order == "old":
             return
         self._last_stamp = stamp

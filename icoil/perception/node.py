@@ -10,6 +10,10 @@ the frame's stamp: ``<ns>/bev/image`` (rgb8), ``<ns>/perception/detections`` (tr
 ``<prefix>/odom``) and ``<ns>/perception/markers``; counters on ``/diagnostics``.
 Bad input (malformed or wrong-sized images, no calibration yet, no odometry) is counted and
 logged, never raised out of the loop.
+
+A new episode (stamps more than ``EPISODE_GAP_NS`` back, as when the twin runs several episodes
+in one process) resets the node: the tracker, the images still pending and the odometry of the
+last episode, whose stamps repeat the new one's (its pose at t = 0.05 s is not this episode's).
 """
 
 from __future__ import annotations
@@ -28,6 +32,9 @@ from keyspace.node import Node
 from keyspace.ratelimit import RateLimitedLog
 
 from .bev import BevConfig, BevTransformer
+
+#: Stamps this far back start a new episode (the controller node uses the same 1 s rule).
+EPISODE_GAP_NS = 1_000_000_000
 from .calibration import CameraCalibration, Pose2D, RigCalibration
 from .detector import DetectorConfig, ObstacleDetector
 from .errors import PerceptionError
@@ -72,7 +79,9 @@ class PerceptionNode:
         self._det: ObstacleDetector | None = None
         self.tracker = Tracker(cfg.tracker)
         self.counts = {k: 0 for k in ("frames", "published_detections", "bad_images", "bad_calibration",
-                                      "no_calibration", "no_odom", "incomplete_frames", "dropped_frames", "errors")}
+                                      "no_calibration", "no_odom", "incomplete_frames", "dropped_frames", "errors",
+                                      "episode_resets")}
+        self._last_frame_ns: int | None = None
         self.latency_ms: deque[float] = deque(maxlen=200)
         self._warn = RateLimitedLog(log, 2.0)
         self._stop = threading.Event()
@@ -109,6 +118,11 @@ class PerceptionNode:
             return
         with self._lock:
             self._optical.setdefault(cam, msg.header.frame_id)
+            old = [s for s in self._pending if s > stamp + EPISODE_GAP_NS]  # a new episode began
+            if old:
+                for s in old:
+                    del self._pending[s]
+                self._ready = deque(s for s in self._ready if s not in old)
             frame = self._pending.setdefault(stamp, {})
             frame[cam] = img
             if len(frame) == len(self.config.cameras):
@@ -141,8 +155,11 @@ class PerceptionNode:
         if not all(np.isfinite((x, y, yaw))):
             self._bad("no_odom", "odometry with NaN/inf")
             return
+        stamp = msgs.stamp_ns(msg.header)
         with self._lock:
-            self._odom.append((msgs.stamp_ns(msg.header), Pose2D(x, y, yaw)))
+            if self._odom and stamp < self._odom[-1][0] - EPISODE_GAP_NS:
+                self._odom.clear()   # a new episode: the old poses' stamps repeat the new ones
+            self._odom.append((stamp, Pose2D(x, y, yaw)))
             self._lock.notify_all()
 
     def _bad(self, what: str, reason: str) -> None:
@@ -192,6 +209,16 @@ class PerceptionNode:
             self.calibration = rig
         return True
 
+    def _new_episode(self, stamp: int) -> None:
+        """Frames went back in time: forget the last episode's tracks, and its odometry unless
+        the new episode's has already replaced it."""
+        self.counts["episode_resets"] += 1
+        log.info("perceive: frame stamps went back in time (a new episode): tracker reset")
+        self.tracker.reset()
+        with self._lock:
+            if self._odom and self._odom[-1][0] > stamp + EPISODE_GAP_NS:
+                self._odom.clear()
+
     def _pose_at(self, stamp: int) -> Pose2D | None:
         deadline = time.monotonic() + self.config.odom_wait_s
         with self._lock:
@@ -219,6 +246,9 @@ class PerceptionNode:
                 self._bad("bad_images", f"camera {name}: image {img.shape} does not match its calibration")
                 continue
             good[name] = img
+        if self._last_frame_ns is not None and stamp < self._last_frame_ns - EPISODE_GAP_NS:
+            self._new_episode(stamp)
+        self._last_frame_ns = stamp
         bev = self._bev.transform(good)
         self.p_bev.publish(msgs.image(bev, stamp, self.frame_id("base_link"), "rgb8"), stamp)
         pose = self._pose_at(stamp)

@@ -82,3 +82,45 @@ def test_frames_without_calibration_are_counted(zenoh_config):
             time.sleep(0.1)
         assert perception.counts["no_calibration"] >= 2 and perception.counts["frames"] == 0
         assert threading.active_count() > 0
+
+
+def test_a_new_episode_is_seen_through_its_own_odometry(zenoh_config):
+    """Two episodes in one twin process (as `icoil twin --episodes N` runs them): the second one's
+    stamps repeat the first's, and its boxes must come from its own poses, not the last episode's
+    odometry at the same stamp (that bug put boxes where the car had been, and the car into a
+    pedestrian, in every bench episode after a chunk's first)."""
+    config = TwinConfig().override("judge", timeout_s=2.0)
+    got: list = []
+    episodes = []
+    with Node("twin", "/twin", config=zenoh_config) as tn, Node("perception", "/twin", config=zenoh_config) as pn, \
+            Node("ctl", "/twin", config=zenoh_config) as cn, TwinSim(config) as sim, \
+            PerceptionNode(pn, PerceptionNodeConfig()) as perception:
+        cmd = cn.create_publisher(topics.CONTROL_CMD.resolve("/twin"), topics.CONTROL_CMD.typename)
+        cn.create_subscription(topics.ODOM.resolve("/twin"), topics.ODOM.typename,
+                               lambda m, i: cmd.publish(msgs.vehicle_control(msgs.stamp_ns(m.header), throttle=0.0)))
+        cn.create_subscription(topics.DETECTIONS.resolve("/twin"), topics.DETECTIONS.typename,
+                               lambda m, i: got.append(m))
+        twin = TwinNode(sim, tn, TwinNodeConfig(lockstep=True, compute_latency="zero", cameras=True,
+                                                command_wait_s=2.0))
+        time.sleep(0.5)
+        for seed in (1, 2):
+            n0 = perception.counts["frames"]
+            record = twin.run_episode(make_scenario("easy", seed, config=config))
+            deadline = time.monotonic() + 10
+            while time.monotonic() < deadline and perception.counts["frames"] < n0 + 35:
+                time.sleep(0.05)
+            time.sleep(0.3)
+            episodes.append((record, [g for g in sim.objects(include_walls=False) if g.kind == "parked_car"],
+                             list(got)))
+            got.clear()
+        resets = perception.counts.get("episode_resets")
+    (rec_a, _, _), (rec_b, cars_b, dets_b) = episodes
+    assert math.dist(rec_a.start_pose[:2], rec_b.start_pose[:2]) > 0.3   # the episodes start apart
+    early = [m for m in dets_b if msgs.stamp_ns(m.header) <= 500_000_000]
+    assert len(early) >= 5
+    errors = [min(math.hypot(b[0] - g.x_m, b[1] - g.y_m) for g in cars_b)
+              for m in early for b in map(msgs.detection_box, m.detections) if b[5] == "parked_car"]
+    # every parked car seen early in episode 2 is where episode 2 has one (the last episode's
+    # poses would put them 0.3 m or more off)
+    assert len(errors) >= 10 and max(errors) < 0.2 and float(np.median(errors)) < 0.05, errors
+    assert resets == 1
