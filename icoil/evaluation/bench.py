@@ -223,11 +223,15 @@ def main(argv: list[str] | None = None) -> int:
     (out / "results.json").write_text(json.dumps(res, indent=2))
     (out / "sensitivity.json").write_text(json.dumps(sensitivity, indent=2))
     (out / "meta.json").write_text(json.dumps(meta, indent=2))
+    with open(out / "episodes.jsonl", "w") as f:   # every episode's twin record, to dig into failures
+        for r in results:
+            for rec in r.records:
+                f.write(json.dumps({"method": r.task["method"], "task_level": r.task["level"], **rec}) + "\n")
     (out / "table.md").write_text(table_md(res, meta))
     print(table_md(res, meta))
     for e in failures:
         print(f"task error: {e.splitlines()[0]}", file=sys.stderr)
-    print(f"wrote table.md, results.json, sensitivity.png in {out} ({meta['wall_s']:.0f} s)")
+    print(f"wrote table.md, results.json, episodes.jsonl, sensitivity.png in {out} ({meta['wall_s']:.0f} s)")
     return 1 if failures else 0
 
 
