@@ -12,23 +12,33 @@ h gets the tracker's predictions as hints, as the node runs it. Latency of g (BE
 is shared: latency figures depend on it).
 
     .venv/bin/python benchmarks/bench_perception.py [--frames 200] [--levels easy normal hard] [--seed 0]
+        [--reference DIR]
+
+``--reference DIR``: DIR holds another version of the package (``DIR/__init__.py``,
+``detector.py``, ...; e.g. the committed one: ``mkdir -p /tmp/ref && git archive HEAD
+icoil/perception | tar -x -C /tmp/ref`` then ``--reference /tmp/ref/icoil/perception``). Its
+detector and tracker run on the same frames, frame by frame alternating which goes first, so
+both see the same load; both get scored and timed.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import math
 import os
+import sys
 import platform
 import time
 
 import numpy as np
 
+from icoil.perception import calibration as this_calibration
+from icoil.perception import detector as this_detector
+from icoil.perception import tracker as this_tracker
 from icoil.perception.bev import BevTransformer
 from icoil.perception.calibration import CameraCalibration, Pose2D, RigCalibration
-from icoil.perception.detector import ObstacleDetector
 from icoil.perception.metrics import match
-from icoil.perception.tracker import Tracker
 from twin.config import TwinConfig
 from twin.scenarios import make_scenario
 from twin.sim import TwinSim
@@ -95,50 +105,84 @@ class Scores:
                 f" | all visible: precision {p(self.tp, self.fp):.3f} recall {p(self.tp, self.fn):.3f} (n={self.tp + self.fn})")
 
 
-def run_level(level: str, frames: int, episode_frames: int, seed0: int = 0) -> dict:
-    raw, tracked = Scores(), Scores()
-    t_g, t_h = [], []
+def load_reference(path: str):
+    """The package in ``path`` imported as ``perception_reference`` (its calibration,
+    detector and tracker modules), or None."""
+    init = os.path.join(path, "__init__.py")
+    if not os.path.exists(init):
+        raise SystemExit(f"--reference {path}: no __init__.py there")
+    spec = importlib.util.spec_from_file_location("perception_reference", init, submodule_search_locations=[path])
+    pkg = importlib.util.module_from_spec(spec)
+    sys.modules["perception_reference"] = pkg
+    spec.loader.exec_module(pkg)
+    return tuple(importlib.import_module(f"perception_reference.{m}") for m in ("calibration", "detector", "tracker"))
+
+
+class Pipeline:
+    """One version's h (detector + tracker) with its scores and timings."""
+
+    def __init__(self, modules=None) -> None:
+        self.cal, self.det_mod, self.trk_mod = modules or (this_calibration, this_detector, this_tracker)
+        self.raw, self.tracked, self.t_h = Scores(), Scores(), []
+        self.det = self.tracker = None
+
+    def build(self, frames) -> None:
+        rig = self.cal.RigCalibration(cameras=tuple(self.cal.CameraCalibration(
+            name=n, width_px=f.width, height_px=f.height, K=f.K, T_base_cam=f.T_base_cam) for n, f in frames.items()))
+        self.det = self.det_mod.ObstacleDetector(rig)
+
+    def step(self, stamp: int, imgs, pose_xyyaw, pose, gt) -> float:
+        p = self.cal.Pose2D(*pose_xyyaw)
+        t1 = time.perf_counter()
+        ds = self.det.detect(imgs, p, self.tracker.predict(stamp))  # as the node does
+        tracks = self.tracker.update(stamp, ds)
+        dt = time.perf_counter() - t1
+        self.t_h.append(dt)
+        self.raw.add(pose, gt, [(d.x_m, d.y_m, d.yaw_rad, d.length_m, d.width_m) for d in ds], [d.class_id for d in ds])
+        self.tracked.add(pose, gt, [(t.x_m, t.y_m, t.yaw_rad, t.length_m, t.width_m) for t in tracks],
+                         [t.class_id for t in tracks])
+        return dt
+
+
+def run_level(level: str, frames: int, episode_frames: int, seed0: int = 0, reference=None) -> dict:
+    pipes = [Pipeline()] + ([Pipeline(reference)] if reference else [])
+    t_g = []
     cfg = TwinConfig()
     n, seed = 0, seed0
     with TwinSim(cfg) as sim:
-        bev_t = det = None
+        bev_t = None
         while n < frames:
             sim.reset(make_scenario(level, seed))
-            tracker = Tracker()
+            for p in pipes:
+                p.tracker = p.trk_mod.Tracker()
             for k in range(episode_frames):
                 if n >= frames:
                     break
                 fr = sim.render()
-                if det is None:
-                    rig = rig_of(fr)
-                    bev_t, det = BevTransformer(rig), ObstacleDetector(rig)
+                if bev_t is None:
+                    bev_t = BevTransformer(rig_of(fr))
+                    for p in pipes:
+                        p.build(fr)
                 e = sim.ego_state()
                 pose = Pose2D(e.x_m, e.y_m, e.yaw_rad)
                 imgs = {name: f.rgb for name, f in fr.items()}
-                t0 = time.perf_counter()
-                bev_t.transform(imgs)
-                t1 = time.perf_counter()
-                ds = det.detect(imgs, pose, tracker.predict(sim.sim_time_ns))  # as the node does
-                tracks = tracker.update(sim.sim_time_ns, ds)
-                t2 = time.perf_counter()
-                t_g.append(t1 - t0)
-                t_h.append(t2 - t1)
                 counts: dict[int, int] = {}
                 for f in fr.values():
                     ids, c = np.unique(f.segmentation, return_counts=True)
                     for i, cc in zip(ids, c):
                         counts[int(i)] = counts.get(int(i), 0) + int(cc)
                 gt = [g for g in sim.objects(include_walls=False) if counts.get(g.object_id, 0) >= MIN_PIXELS]
-                raw.add(pose, gt, [(d.x_m, d.y_m, d.yaw_rad, d.length_m, d.width_m) for d in ds], [d.class_id for d in ds])
-                tracked.add(pose, gt, [(t.x_m, t.y_m, t.yaw_rad, t.length_m, t.width_m) for t in tracks],
-                            [t.class_id for t in tracks])
+                t0 = time.perf_counter()
+                bev_t.transform(imgs)
+                t_g.append(time.perf_counter() - t0)
+                for p in (pipes if n % 2 == 0 else pipes[::-1]):  # alternate which runs first
+                    p.step(sim.sim_time_ns, imgs, (e.x_m, e.y_m, e.yaw_rad), pose, gt)
                 n += 1
                 sim.set_command(command(k, seed))
                 if sim.step().outcome is not None:
                     break
             seed += 1
-    return {"raw": raw, "tracked": tracked, "g": np.array(t_g) * 1e3, "h": np.array(t_h) * 1e3, "episodes": seed - seed0,
-            "frames": n}
+    return {"pipes": pipes, "g": np.array(t_g) * 1e3, "episodes": seed - seed0, "frames": n}
 
 
 def main() -> int:
@@ -147,18 +191,24 @@ def main() -> int:
     ap.add_argument("--episode-frames", type=int, default=50, help="frames per episode before the next seed")
     ap.add_argument("--levels", nargs="+", default=["easy", "normal", "hard"])
     ap.add_argument("--seed", type=int, default=0, help="first scenario seed (default 0; 100 = the held-out check)")
+    ap.add_argument("--reference", default=None, help="folder of another version of icoil/perception to compare with")
     args = ap.parse_args()
+    ref = load_reference(args.reference) if args.reference else None
     print(f"machine: {platform.platform()} | {platform.processor() or platform.machine()} | {os.cpu_count()} cpus | "
           f"python {platform.python_version()} | load average at start {os.getloadavg()[0]:.2f}")
     for level in args.levels:
-        r = run_level(level, args.frames, args.episode_frames, args.seed)
-        g, h = r["g"], r["h"]
+        r = run_level(level, args.frames, args.episode_frames, args.seed, ref)
+        g = r["g"]
         print(f"{level}: {r['frames']} frames, {r['episodes']} episodes from seed {args.seed}")
-        print(r["raw"].line("detector"))
-        print(r["tracked"].line("tracked"))
+        for p, name in zip(r["pipes"], ("this version", f"reference {args.reference}")):
+            h = np.array(p.t_h) * 1e3
+            if ref:
+                print(f" {name}:")
+            print(p.raw.line("detector"))
+            print(p.tracked.line("tracked"))
+            print(f"  latency g p50 {np.median(g):.2f} ms p99 {np.percentile(g, 99):.2f} ms | h p50 {np.median(h):.2f} ms "
+                  f"p99 {np.percentile(h, 99):.2f} ms | g+h p50 {np.median(g + h):.2f} ms p99 {np.percentile(g + h, 99):.2f} ms")
         print(f"  load average (1 / 5 / 15 min) at the end: {' / '.join(f'{x:.2f}' for x in os.getloadavg())}")
-        print(f"  latency g p50 {np.median(g):.2f} ms p99 {np.percentile(g, 99):.2f} ms | h p50 {np.median(h):.2f} ms "
-              f"p99 {np.percentile(h, 99):.2f} ms | g+h p50 {np.median(g + h):.2f} ms p99 {np.percentile(g + h, 99):.2f} ms")
     return 0
 
 

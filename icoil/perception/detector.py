@@ -14,9 +14,11 @@ Method (docs/perception.md):
    contact points; along each box axis the centre sits half a size behind the face the
    camera sees (contact points), or midway between the side limits when the camera looks along
    that face. Pedestrians: a circle of the known radius fitted to the contact points.
-5. Each fit is refined against the class masks by silhouette matching (refine.py); the
-   tracker's predictions (``hints``) seed it, and settled parked cars are re-measured only
-   every few frames (their track's pose stands in between, ``Detection.held``).
+5. Each fit is refined against the class masks by silhouette matching (refine.py), nearest
+   first, without the pixels where the class's other objects project (merged blobs of
+   neighbouring cars); the tracker's predictions (``hints``) seed it, and settled parked cars
+   are re-measured only every few frames (their track's pose stands in between,
+   ``Detection.held``). Overlapping boxes of a class are one object: the matched one stays.
 Pure core: images, the ego pose and optional hints in, detections out.
 """
 
@@ -35,6 +37,7 @@ from .calibration import CameraCalibration, Pose2D, RigCalibration, ground_point
 from .colours import ColourRules, classify
 from .errors import ConfigError, ImageError
 from .fits import ObjectPrior, fit_box, fit_circle, wrap_angle
+from .metrics import oriented_iou
 from .refine import RefineConfig, SilhouetteRefiner
 
 __all__ = ["ObjectPrior", "DetectorConfig", "Detection", "ObstacleDetector", "PARKED_CAR", "PEDESTRIAN"]
@@ -62,7 +65,10 @@ class DetectorConfig:
     min_blob_px: int = 6  # colour blobs smaller than this (image noise) are dropped
     refine: RefineConfig = field(default_factory=RefineConfig)  # silhouette refinement (refine.py)
     refine_min_support: int = 0  # clusters with fewer silhouette points are not refined (noise blobs)
-    hint_gate_m: float = 0.10  # a track prediction this close to a fit seeds its refinement
+    exclude_min_dist_m: float = 0.35  # fits at least this far apart are different objects (refine.exclude_others)
+    exclude_unrefined: bool = True  # also exclude the fits not refined yet (farther ones)
+    max_overlap_iou: float = 0.05  # a box overlapping a better-supported one of its class more than this is dropped
+    hint_gate_m: float = 0.20  # a track prediction this close to a fit seeds its refinement
     hint_min_hits: int = 3  # tracks with fewer detections do not seed (new objects get the full search)
     hold_classes: tuple[str, ...] = ("parked_car",)  # static classes whose confirmed tracks are re-measured
     refresh_frames: int = 3  # only every this many frames (staggered by track id); else the track's pose stands
@@ -232,8 +238,12 @@ class ObstacleDetector:
                     acc[cls][0].append(p)
                     acc[cls][1].append(np.concatenate(contact))
                     acc[cls][2].append(np.full(len(p), ci, np.int16))
+        return self._gathered(acc)
+
+    def _gathered(self, acc: dict[str, list]) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """The per-class point lists concatenated, points beyond ``max_range_m`` dropped."""
         out = {}
-        r = cfg.max_range_m
+        r = self.config.max_range_m
         for cls, (p, c, k) in acc.items():
             p = np.concatenate(p) if p else np.zeros((0, 2))
             c = np.concatenate(c) if c else np.zeros(0, bool)
@@ -295,21 +305,26 @@ class ObstacleDetector:
                     take = (d < best) & (d <= prior.length_m)
                     best[take], owner[take] = d[take], gi
             tk = cams[~contact]
-            fits = []
+            cand = []  # (support, fit, cameras)
             for gi, idx in enumerate(groups):
                 eye = origins[np.bincount(ck[idx]).argmax()]
                 tops = tp[owner == gi]
                 fit = fit_circle(cp[idx], eye, prior) if prior.round else fit_box(cp[idx], tops, eye, prior)
                 if fit is not None:
                     counts = np.bincount(np.concatenate([ck[idx], tk[owner == gi]]), minlength=len(origins))
-                    if len(idx) + len(tops) >= self.config.refine_min_support:
-                        fit = self._refined(cls, prior, fit, [int(c) for c in np.flatnonzero(counts >= self.config.refine.min_points)])
-                    fits.append((len(idx) + len(tops), fit))
-            fits.sort(key=lambda f: -f[0])
+                    cand.append((len(idx) + len(tops), fit,
+                                 [int(c) for c in np.flatnonzero(counts >= self.config.refine.min_points)]))
+            fits = self._refine_all(cls, prior, cand)
+            fits.sort(key=lambda f: (-f[2], -f[0]))  # silhouette-matched first, then by support
+            fits = [f[:2] for f in fits]
             kept: list[tuple[int, tuple]] = []
-            for n, fit in fits:  # overlapping boxes of one object (a split cluster): keep the best supported
+            for n, fit in fits:  # overlapping boxes of one object (a split cluster): keep the matched, best supported
                 if any(math.hypot(fit[0] - k[1][0], fit[1] - k[1][1]) < prior.width_m for k in kept):
                     continue
+                if not prior.round and any(
+                        math.hypot(fit[0] - k[1][0], fit[1] - k[1][1]) < prior.length_m + prior.width_m
+                        and oriented_iou(fit[:5], k[1][:5]) > self.config.max_overlap_iou for k in kept):
+                    continue  # boxes of one class do not overlap: the less supported is a split of the other
                 kept.append((n, fit))
             for n, (bx, by, byaw, length, width, *held) in kept:
                 wx, wy = ego.to_world(np.array([[bx, by]]))[0]
@@ -320,6 +335,45 @@ class ObstacleDetector:
                                      base_yaw_rad=float(byaw), length_m=length, width_m=width, n_points=int(n),
                                      held=bool(held and held[0])))
         return out
+
+    def _refine_all(self, cls: str, prior: ObjectPrior, cand: list) -> list[tuple[int, tuple, bool]]:
+        """Refines the fits of one class (``cand``: support, fit, cameras) nearest first; each
+        refinement ignores the pixels where the class's other objects project
+        (``RefineConfig.exclude_others``: a neighbour whose blob merges with this one's does
+        not pull it): those refined before it at their refined pose, the others (with
+        ``exclude_unrefined``) at their fit. A fit whose class pixels they explain (a piece
+        of one of them, or hidden behind them) is dropped. Fits nearer than
+        ``exclude_min_dist_m`` or overlapping are taken for pieces of one object
+        (``_separate``), not excluded, and left to the overlap test after refinement.
+        Returns (support, fit, matched: refined or held) per kept fit."""
+        cfg = self.config
+        cx = (cfg.ego.x_min_m + cfg.ego.x_max_m) / 2
+        order = sorted(range(len(cand)), key=lambda i: math.hypot(cand[i][1][0] - cx, cand[i][1][1]))
+        done: list[tuple] = []
+        out: list[tuple[int, tuple, bool]] = []  # (support, fit, refined or held)
+        for k, i in enumerate(order):
+            n, fit, cams = cand[i]
+            fit0 = fit
+            if n >= cfg.refine_min_support:
+                rest = [cand[j][1] for j in order[k + 1:]] if cfg.exclude_unrefined else []
+                others = [p[:3] for p in done + rest if self._separate(prior, fit, p)]
+                fit = self._refined(cls, prior, fit, cams, others)
+                if fit is None:  # its pixels are those of the objects refined before it
+                    continue
+            done.append(fit)
+            out.append((n, fit, fit is not fit0))
+        return out
+
+    def _separate(self, prior: ObjectPrior, a: tuple, b: tuple) -> bool:
+        """Whether fits ``a`` and ``b`` are two objects (far enough apart and, for boxes, not
+        overlapping) rather than two pieces of one (a split cluster)."""
+        d = math.hypot(a[0] - b[0], a[1] - b[1])
+        if d < self.config.exclude_min_dist_m:
+            return False
+        if prior.round or d >= prior.length_m + prior.width_m:
+            return True
+        return oriented_iou(tuple(a[:3]) + (prior.length_m, prior.width_m),
+                            tuple(b[:3]) + (prior.length_m, prior.width_m)) <= self.config.max_overlap_iou
 
     def _local_hints(self, hints: Sequence, ego: Pose2D) -> dict[str, np.ndarray]:
         """Per class, the confirmed hints in base_link: K x 4 (x, y, yaw, track id)."""
@@ -344,8 +398,10 @@ class ObstacleDetector:
             return None
         return (float(h[k, 0]), float(h[k, 1]), float(h[k, 2])), int(h[k, 3])
 
-    def _refined(self, cls: str, prior: ObjectPrior, fit: tuple, cams: list[int]) -> tuple:
-        """The fit after silhouette refinement (refine.py), when enabled and in range."""
+    def _refined(self, cls: str, prior: ObjectPrior, fit: tuple, cams: list[int], others: list = ()) -> tuple | None:
+        """The fit after silhouette refinement (refine.py), when enabled and in range; the
+        pixels where ``others`` (poses in base_link) project are not compared. None when
+        they cover nearly all of the object's pixels (refine.py ``explained``)."""
         rc = self.config.refine
         bx, by, byaw, length, width = fit
         ego = self.config.ego
@@ -360,9 +416,10 @@ class ObstacleDetector:
             # for this frame's measurement (no refinement)
             return hint[0][0], hint[0][1], hint[0][2], length, width, True
         out = self._refiner.refine((bx, by, byaw), (length, width, prior.height_m), prior.round, cams,
-                                   self._masks[cls], self._labels[cls], seed=None if hint is None else hint[0])
+                                   self._masks[cls], self._labels[cls], seed=None if hint is None else hint[0],
+                                   others=others)
         if out is None:
-            return fit
+            return None if self._refiner.explained else fit
         (x, y, yaw), cost = out
         if hint is not None:
             self._track_cost[hint[1]] = cost

@@ -14,7 +14,11 @@ shifted by half the length-width difference), then runs a coordinate descent ove
 (x, y, yaw) with halving steps from the best start and from the best start of another
 heading, in lockstep (every move's probes of both in one batched evaluation). Seeded by a
 track's prediction it runs only the finest step. Everything per candidate is vectorised
-(hull_edge_lines, _Views.costs): numpy calls, not candidates, are what cost time here.
+(_Views.costs): numpy calls, not candidates, are what cost time here. The outline's edges
+come from which faces of the solid face the camera (solids.py), the same lines as the
+convex hull of the projected vertices (``solids.hull_edge_lines``, the reference).
+Other objects of the class (``refine(..., others=...)``): the pixels their solids cover are
+not compared, so a neighbour whose blob merges with this one's does not pull the fit.
 This uses the whole outline (near and far edges, the top face, the sides) at sub-pixel
 weight instead of single contact rows; it is what recovers the heading of a car 1-2 m away.
 Pure: masks in, pose out.
@@ -30,6 +34,9 @@ import numpy as np
 
 from .calibration import CameraCalibration
 from .errors import ConfigError
+from .solids import camera_matrix
+from .solids import placed as _placed, prism_edges as _prism_edges, solid_faces as _solid_faces
+from .solids import solid_vertices as _solid
 
 __all__ = ["RefineConfig", "SilhouetteRefiner", "camera_matrix"]
 
@@ -52,72 +59,14 @@ class RefineConfig:
     seed_round: bool = False  # seed cylinders too (off: a far pedestrian's depth is flat in the cost, a seed would lock the track's bias in)
     seeded_levels: int = 1  # with a track's prediction as seed: only the finest levels run
     seeded_max_cost: float = 0.25  # mean cost per pixel above which a seeded result is redone in full
+    exclude_others: bool = True  # pixels where another fit of the class projects are not compared (merged blobs)
+    exclude_margin_px: int = 1  # ... grown by this much
+    explained_frac: float = 0.15  # an object keeping less than this share of its class pixels is a piece of the others
 
     def __post_init__(self) -> None:
         if (self.levels < 1 or self.max_moves < 1 or self.step_xy_m <= 0 or self.step_yaw_deg <= 0
                 or self.seeded_levels < 1 or not self.start_yaws_deg or self.cylinder_sides < 3):
             raise ConfigError(f"bad refinement config {self}")
-
-
-def camera_matrix(cam: CameraCalibration) -> np.ndarray:
-    """3x4 projection base_link -> homogeneous pixel coordinates."""
-    T = np.linalg.inv(cam.T_base_cam)
-    return cam.K @ T[:3, :]
-
-
-def _solid(length: float, width: float, height: float, round_: bool, sides: int) -> np.ndarray:
-    """Vertices (N x 3) of the solid in its own frame (x along the length, z up from the ground)."""
-    if round_:
-        a = np.linspace(0, 2 * math.pi, sides, endpoint=False)
-        ring = np.stack([np.cos(a) * width / 2, np.sin(a) * width / 2], axis=1)
-    else:
-        ring = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]], float) * (length / 2, width / 2)
-    n = len(ring)
-    z = np.zeros((n, 1))
-    return np.concatenate([np.hstack([ring, z]), np.hstack([ring, z + height])])
-
-
-def _prism_edges(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Vertex index pairs (i, j) of the edges of an n-gon prism (bottom ring 0..n-1, top n..2n-1)."""
-    k = np.arange(n)
-    i = np.concatenate([k, n + k, k])
-    j = np.concatenate([(k + 1) % n, n + (k + 1) % n, n + k])
-    return i, j
-
-
-def hull_edge_lines(uv: np.ndarray, edges: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
-    """Inward edge lines of the convex silhouettes of C projected convex solids at once
-    (uv C x V x 2 px, ``edges`` = the solid's edges as vertex index arrays (i, j)).
-
-    Returns C x E x 3 coefficients (a, b, c): a u + b v + c = signed distance (px) of the
-    pixel centre (u, v) inside hull edge e, positive inside; rows of edges not on a hull are
-    (0, 0, 1e6) (always inside, never the minimum). The outline of a projected convex solid
-    is made of projected solid edges, so only those are candidates; an edge is on the hull
-    when every vertex lies on one side of its line (vectorised, no per-candidate hull call).
-    Two edges on one supporting line (collinear vertices) give the same line twice, which
-    leaves the minimum unchanged. Written for few numpy calls (they dominate at these sizes)."""
-    I, J = edges
-    a = uv[:, I]  # C x P x 2
-    e = uv[:, J] - a
-    # line (nx, ny, c0) with nx u + ny v + c0 = cross(e, p - a): left of the edge positive
-    L = np.empty(e.shape[:2] + (3,))
-    L[..., 0] = -e[..., 1]
-    L[..., 1] = e[..., 0]
-    L[..., 2] = e[..., 1] * a[..., 0] - e[..., 0] * a[..., 1]
-    uv1 = np.concatenate([uv, np.ones(uv.shape[:2] + (1,))], axis=2)  # C x V x 3
-    s = L @ uv1.transpose(0, 2, 1)  # C x P x V: every vertex against every edge line
-    ln = np.hypot(L[..., 0], L[..., 1])
-    tol = 1e-6 * ln
-    pos = s.min(axis=2) >= -tol
-    neg = s.max(axis=2) <= tol
-    hull = (pos ^ neg) & (ln > 1e-6)  # both: every vertex on the line (degenerate)
-    L *= (np.where(pos, 1.0, -1.0) / np.maximum(ln, 1e-9))[..., None]
-    L[~hull] = (0.0, 0.0, 1e6)
-    if hull.shape[1] > 16:  # many solid edges (cylinders): keep the hull's only
-        E = max(int(hull.sum(axis=1).max()), 1)
-        order = np.argsort(~hull, axis=1, kind="stable")[:, :E]
-        L = np.take_along_axis(L, order[..., None], axis=1)
-    return L
 
 
 class _Views:
@@ -131,7 +80,7 @@ class _Views:
     U_k = A vx_k + B vy_k, W_k = B vx_k - A vy_k, Z_k = Cz vz_k + D: one matmul per call."""
 
     def __init__(self, Ps: list[np.ndarray], pixels: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
-                 edges: tuple[np.ndarray, np.ndarray], base: np.ndarray) -> None:
+                 edges: tuple[np.ndarray, np.ndarray], base: np.ndarray, faces_of: tuple | None = None) -> None:
         P = np.stack(Ps)  # nv x 3 x 4
         A, B, Cz, D = (P[:, None, :, i] for i in range(4))  # nv x 1 x 3
         vx, vy, vz = (base[None, :, i, None] for i in range(3))  # 1 x V x 1
@@ -140,6 +89,12 @@ class _Views:
                                A * vx + B * vy, B * vx - A * vy, Cz * vz + D], axis=1).reshape(len(P), 5, V * 3)
         self.nv, self.V = len(P), V
         self.edges = edges
+        # analytic silhouette: an edge is on the outline when exactly one of its two faces
+        # faces the camera (camera centre c: P [c; 1] = 0)
+        self.centres = np.stack([-np.linalg.solve(p[:, :3], p[:, 3]) for p in P])  # nv x 3
+        N, O, faces, orient = faces_of if faces_of is not None else _solid_faces(base, edges)
+        self.face_n, self.face_o = N, O
+        self.face1, self.face2, self.orient = faces[:, 0], faces[:, 1], orient
         u = np.concatenate([p[0] for p in pixels])
         v = np.concatenate([p[1] for p in pixels])
         self.uv1 = np.stack([u, v, np.ones_like(u)]).astype(np.float32)  # 3 x N
@@ -165,7 +120,7 @@ class _Views:
         z = h[..., 2]
         ok = z.min(axis=2) > 1e-3  # nv x C
         uv = h[..., :2] / np.maximum(z, 1e-3)[..., None]
-        coef = hull_edge_lines(uv.reshape(self.nv * C, self.V, 2), self.edges).astype(np.float32)
+        coef = self._edge_lines(poses, uv).astype(np.float32)
         E = coef.shape[1]
         coef = coef.reshape(self.nv, C * E, 3)
         out = np.zeros(C)
@@ -177,6 +132,40 @@ class _Views:
             out += np.where(ok[i], d.sum(axis=1, dtype=np.float64), 0.0)  # behind the camera: 0
         return out
 
+    def _edge_lines(self, poses: np.ndarray, uv: np.ndarray) -> np.ndarray:
+        """(nv C) x E x 3 inward outline lines, as ``solids.hull_edge_lines``, from which faces
+        face each camera (no vertex-against-line test): the camera centre in the object's
+        frame against each face plane; the outline's edges are those between a front and a
+        back face, oriented by the front one."""
+        C = len(poses)
+        c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+        dx = self.centres[:, 0, None] - poses[:, 0]  # nv x C
+        dy = self.centres[:, 1, None] - poses[:, 1]
+        q = np.empty((self.nv, C, 3))
+        q[..., 0] = c * dx + s * dy
+        q[..., 1] = c * dy - s * dx
+        q[..., 2] = self.centres[:, 2, None]
+        front = (q @ self.face_n.T) > self.face_o  # nv x C x F
+        f1 = front[..., self.face1].reshape(self.nv * C, -1)
+        on = f1 != front[..., self.face2].reshape(self.nv * C, -1)  # (nv C) x E
+        uvf = uv.reshape(self.nv * C, self.V, 2)
+        I, J = self.edges
+        a = uvf[:, I]
+        e = uvf[:, J] - a
+        L = np.empty(e.shape[:2] + (3,))
+        L[..., 0] = -e[..., 1]
+        L[..., 1] = e[..., 0]
+        L[..., 2] = e[..., 1] * a[..., 0] - e[..., 0] * a[..., 1]
+        ln = np.hypot(L[..., 0], L[..., 1])
+        on &= ln > 1e-6
+        L *= (np.where(f1, -self.orient, self.orient) * on / np.maximum(ln, 1e-9))[..., None]
+        L[..., 2] += np.where(on, 0.0, 1e6)
+        if on.shape[1] > 16:  # many solid edges (cylinders): keep the outline's only
+            E = max(int(on.sum(axis=1).max()), 1)
+            order = np.argsort(~on, axis=1, kind="stable")[:, :E]
+            L = np.take_along_axis(L, order[..., None], axis=1)
+        return L
+
 
 class SilhouetteRefiner:
     """Refines (x, y, yaw) of known-size objects against the per-camera class masks."""
@@ -186,11 +175,17 @@ class SilhouetteRefiner:
         self.cameras = cameras
         self._P = [camera_matrix(c) for c in cameras]
         self._band = np.ones((2 * self.config.band_px + 1,) * 2, np.uint8)
+        self._grow = np.ones((2 * self.config.exclude_margin_px + 1,) * 2, np.uint8)
+        self.explained = False  # the last refine returned None because ``others`` explain the object's pixels
+        self._faces: dict[bytes, tuple] = {}
 
     def _views(self, verts: np.ndarray, cams: list[int], masks: list, labels: list,
-               edges: tuple[np.ndarray, np.ndarray], base: np.ndarray) -> _Views | None:
+               edges: tuple[np.ndarray, np.ndarray], base: np.ndarray,
+               others: list[np.ndarray] = ()) -> _Views | None:
         cfg = self.config
         Ps, pixels = [], []
+        counts = [0, 0]  # the object's class pixels (care) before and after excluding the others
+        self.explained = False
         for ci in cams:
             own, care_all = masks[ci]
             if own is None:
@@ -211,11 +206,30 @@ class SilhouetteRefiner:
             sil = np.zeros((y1 - y0, x1 - x0), np.uint8)
             hull = cv2.convexHull(np.rint((uv - (x0, y0)) * 16).astype(np.int32))
             cv2.fillConvexPoly(sil, hull, 1, cv2.LINE_8, 4)
+            excl = None
+            for ov in others:  # other objects of the class (their blobs may merge with this one)
+                ho = ov @ P[:, :3].T + P[:, 3]
+                if (ho[:, 2] <= 1e-3).any():
+                    continue
+                uo = ho[:, :2] / ho[:, 2:3] - (x0, y0)
+                if (uo[:, 0].max() < -1 or uo[:, 1].max() < -1 or uo[:, 0].min() > x1 - x0
+                        or uo[:, 1].min() > y1 - y0):
+                    continue
+                if excl is None:
+                    excl = np.zeros_like(sil)
+                cv2.fillConvexPoly(excl, cv2.convexHull(np.rint(uo * 16).astype(np.int32)), 1, cv2.LINE_8, 4)
             lut = np.zeros(int(lab.max()) + 1, bool)
             lut[lab[sil > 0]] = True
             lut[0] = False
             target = lut[lab]
             care = care_all[y0:y1, x0:x1] & (target | (lab == 0))
+            n_own = int(np.count_nonzero(care & target))
+            if excl is not None:
+                if cfg.exclude_margin_px > 0:
+                    excl = cv2.dilate(excl, self._grow)
+                care &= excl == 0
+            counts[0] += n_own
+            counts[1] += int(np.count_nonzero(care & target)) if excl is not None else n_own
             # only a band around the observed outline carries information near the optimum
             t8 = target.view(np.uint8)
             k = self._band
@@ -224,10 +238,19 @@ class SilhouetteRefiner:
             if len(uu):
                 Ps.append(P)
                 pixels.append(((uu + x0).astype(np.float32), (vv + y0).astype(np.float32), target[vv, uu]))
-        return _Views(Ps, pixels, edges, base) if Ps else None
+        self.explained = counts[0] > 0 and counts[1] < cfg.explained_frac * counts[0]
+        if self.explained:
+            return None
+        if not Ps:
+            return None
+        key = base.tobytes()
+        if key not in self._faces:  # per solid (class size), computed once
+            self._faces[key] = _solid_faces(base, edges)
+        return _Views(Ps, pixels, edges, base, self._faces[key])
 
     def refine(self, pose: tuple[float, float, float], size: tuple[float, float, float], round_: bool,
                cams: list[int], masks: list, labels: list, *, seed: tuple[float, float, float] | None = None,
+               others: list[tuple[float, float, float]] = (),
                ) -> tuple[tuple[float, float, float], float] | None:
         """Best (x, y, yaw) in base_link and its mean cost per compared pixel (0 = a perfect
         match, 1 = all wrong), or None when no camera view is usable.
@@ -237,16 +260,17 @@ class SilhouetteRefiner:
         descent starts from the start grid around ``pose`` (``_starts``) with the full
         schedule. With ``seed`` (a track's predicted pose in base_link; boxes only unless
         ``seed_round``) the grid plus ``seed`` start a short descent (``seeded_levels`` finest
-        levels); if that ends above ``seeded_max_cost`` the full schedule runs as without."""
+        levels); if that ends above ``seeded_max_cost`` the full schedule runs as without.
+        ``others``: poses (base_link) of the other objects of the class this frame; with
+        ``exclude_others`` the pixels their solids cover are not compared (a neighbour whose
+        blob merges with this one's does not pull the fit)."""
         cfg = self.config
         length, width, height = size
         base = _solid(length, width, height, round_, cfg.cylinder_sides)
 
-        c, s = math.cos(pose[2]), math.sin(pose[2])
-        verts = base.copy()
-        verts[:, 0] = pose[0] + c * base[:, 0] - s * base[:, 1]
-        verts[:, 1] = pose[1] + s * base[:, 0] + c * base[:, 1]
-        views = self._views(verts, cams, masks, labels, _prism_edges(len(base) // 2), base)
+        verts = _placed(base, pose)
+        ov = [_placed(base, o) for o in others] if cfg.exclude_others else []
+        views = self._views(verts, cams, masks, labels, _prism_edges(len(base) // 2), base, ov)
         if views is None:
             return None
         n_px = max(views.n_px, 1)

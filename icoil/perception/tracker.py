@@ -41,6 +41,8 @@ class TrackerConfig:
     measurement_noise_m: float = 0.03
     max_coast_frames: int = 5  # frames a track survives without a detection (reported while coasting)
     min_hits: int = 1  # detections before a track is reported
+    coast_min_hits: int = 3  # a track with fewer detections is not reported in frames it was missed (noise blobs)
+    strong_points: int = 0  # a track born of a detection with fewer silhouette points waits for a 2nd hit (0: off)
     yaw_gain: float = 0.3  # exponential smoothing of the box heading (moving classes)
     static_classes: tuple[str, ...] = ("parked_car",)
     static_forget: float = 0.985  # per update, on a static track's accumulated weights
@@ -89,6 +91,7 @@ class _State:
     misses: int = 0
     stamp_ns: int = 0
     static: bool = False
+    first_points: int = 0  # silhouette points of the detection that started the track
     wsum: float = 0.0  # static: accumulated scalar weight (heading histogram scale)
     info: np.ndarray = field(default_factory=lambda: np.zeros((2, 2)))  # static: sum of R^-1
     wxy: np.ndarray = field(default_factory=lambda: np.zeros(2))  # static: sum of R^-1 z
@@ -184,7 +187,7 @@ class Tracker:
             P[2, 2] = P[3, 3] = 0.3 ** 2
             t = _State(self._next_id, d.class_id, np.array([d.x_m, d.y_m, 0.0, 0.0]), P,
                        complex(np.exp(2j * d.yaw_rad)), d.length_m, d.width_m, d.score, stamp_ns=now_ns,
-                       static=d.class_id in cfg.static_classes)
+                       static=d.class_id in cfg.static_classes, first_points=d.n_points)
             if t.static:
                 t.yaw_hist = np.zeros(cfg.yaw_bins, complex)
                 self._fuse_static(t, d, sigma, R)
@@ -238,10 +241,13 @@ class Tracker:
                 for t in self.tracks()]
 
     def tracks(self) -> list[Track]:
-        """The tracks with at least ``min_hits`` detections, newest state."""
+        """The tracks with at least ``min_hits`` detections, newest state; those with fewer
+        than ``coast_min_hits`` only while detected (a one-frame noise blob does not coast)."""
         out = []
         for t in self._tracks:
-            if t.hits < self.config.min_hits:
+            cfg = self.config
+            if (t.hits < cfg.min_hits or (t.misses and t.hits < cfg.coast_min_hits)
+                    or (t.hits < 2 and t.first_points < cfg.strong_points)):
                 continue
             yaw = 0.5 * math.atan2(t.yaw2.imag, t.yaw2.real)
             out.append(Track(track_id=t.track_id, class_id=t.class_id, x_m=float(t.x[0]), y_m=float(t.x[1]),

@@ -156,11 +156,11 @@ def test_hull_edge_lines_give_the_signed_distance_inside_the_convex_hull():
     convex hull: inside it, the min over the lines is the distance to the hull boundary."""
     import cv2
 
-    from icoil.perception.refine import _prism_edges, _solid, hull_edge_lines
+    from icoil.perception.solids import hull_edge_lines, prism_edges, solid_vertices
     rng = np.random.default_rng(0)
     for round_, n in ((False, 4), (True, 12)):
-        base = _solid(0.46, 0.29, 0.12, round_, n)
-        edges = _prism_edges(len(base) // 2)
+        base = solid_vertices(0.46, 0.29, 0.12, round_, n)
+        edges = prism_edges(len(base) // 2)
         for _ in range(20):
             # a random perspective-ish projection of the solid: vertices in px
             R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
@@ -218,6 +218,19 @@ def test_static_fusion_weights_depth_less_than_bearing_and_ignores_held_detectio
     assert math.hypot(t.x_m - 1.0, t.y_m - 0.0) < 0.03, t  # the plain mean would be 7 cm off
     out = tr.update(100_000_000, [_det(1.1, 0.1, held=True)])
     assert (out[0].x_m, out[0].y_m) == (t.x_m, t.y_m) and out[0].hits == t.hits + 1
+
+
+def test_a_one_frame_blob_does_not_coast_but_a_confirmed_track_does():
+    """Hard-level noise: a detection seen once is reported that frame only; a track with
+    ``coast_min_hits`` detections keeps being reported (coasting) when missed."""
+    tr = Tracker()
+    dt = 50_000_000
+    assert len(tr.update(0, [_det(1.0, 0.5, cls="pedestrian")])) == 1  # a new object: reported at once
+    assert tr.update(dt, []) == []  # one hit, then missed: not reported
+    for k in range(2, 5):
+        tr.update(k * dt, [_det(0.0, 0.5, cls="pedestrian")])
+    out = tr.update(5 * dt, [])
+    assert len(out) == 1 and out[0].misses == 1 and out[0].hits == 3
 
 
 def test_predict_moves_tracks_without_changing_them():
