@@ -18,6 +18,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="icoil (IL and CO switched by HSA; the default), il or co alone")
     p.add_argument("--hsa-config", metavar="FILE.toml", help="HSA thresholds for --mode icoil "
                    "(default: icoil/config/icoil.toml, written by icoil calibrate)")
+    p.add_argument("--no-shield", action="store_true",
+                   help="--mode icoil without the safety check of IL's commands (the paper's rule alone)")
     p.add_argument("--ns", default="/twin", help="vehicle namespace: /twin, /car, ... (default /twin)")
     p.add_argument("--boxes", default="perception", choices=("perception", "ground-truth"),
                    help="obstacle boxes from `icoil perceive` (the default: what the car has) or from "
@@ -35,7 +37,8 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def make_policy(mode: str, model: str | None = None, hsa_config: str | None = None):
+def make_policy(mode: str, model: str | None = None, hsa_config: str | None = None,
+                shield: bool = True):
     if mode == "co":
         from icoil.co.node import COPolicy
         return COPolicy()
@@ -50,7 +53,8 @@ def make_policy(mode: str, model: str | None = None, hsa_config: str | None = No
         from icoil.icoil_policy import ICOILPolicy, load_hsa_config
         from icoil.il.errors import ILError
         try:
-            return ICOILPolicy(model, hsa=load_hsa_config(hsa_config))
+            from icoil.shield import ShieldConfig
+            return ICOILPolicy(model, hsa=load_hsa_config(hsa_config), shield=ShieldConfig() if shield else None)
         except (ILError, FileNotFoundError, ValueError) as exc:
             raise SystemExit(f"icoil drive --mode icoil: {exc}") from exc
     raise SystemExit(f"icoil drive: mode {mode!r} is not available")
@@ -65,7 +69,7 @@ def drive_main(argv: list[str] | None = None) -> int:
     from icoil.controller_node import ControllerNode, ControllerNodeConfig
 
     setup_logging(args)
-    policy = make_policy(args.mode, args.model, args.hsa_config)
+    policy = make_policy(args.mode, args.model, args.hsa_config, shield=not args.no_shield)
     cfg = ControllerNodeConfig(namespace=args.ns, boxes=args.boxes, inputs_wait_s=args.inputs_wait)
     with Node(f"icoil_{args.mode}", args.ns, config=session_config(args)) as node:
         ctl = ControllerNode(node, policy, cfg)

@@ -4,7 +4,10 @@ Every frame IL runs (HSA's uncertainty U_i needs its output distribution) and so
 measured at a median 2.7 ms here, CO is cheap enough to run always, which keeps its plan and
 warm start current, so a switch to CO acts at once instead of after a cold solve. HSA then
 picks the mode: IL when U_i / C_i <= lambda, else CO, with a guard of 20 frames after a switch.
-The command of the chosen mode is executed; the other is only computed.
+The command of the chosen mode is executed; the other is only computed. One addition to the
+paper (icoil/shield.py, docs/hsa.md): an IL command is rolled out for 1 s first, and if it
+would bring the car closer than 2 cm to a box or out of the lot, CO's command is executed for
+that frame instead (``shielded`` counts them; ``shield=None`` gives the paper's rule alone).
 
 The thresholds come from ``icoil/config/icoil.toml`` (written by ``icoil calibrate`` from
 validation seeds), overridable with ``--hsa-config FILE``.
@@ -24,6 +27,7 @@ from icoil.co.geometry import boxes_to_rows, box_distance
 from icoil.co.node import COPolicy
 from icoil.controller_node import Decision, Frame
 from icoil.hsa import HSAConfig, HybridScenarioAnalyzer, Mode
+from icoil.shield import ShieldConfig, check_command
 
 log = logging.getLogger(__name__)
 
@@ -62,8 +66,12 @@ class ICOILPolicy:
 
     needs_bev = True
 
-    def __init__(self, model_path=None, hsa: HSAConfig | None = None, co: COPolicy | None = None):
+    def __init__(self, model_path=None, hsa: HSAConfig | None = None, co: COPolicy | None = None,
+                 shield: ShieldConfig | None = ShieldConfig()):
         from icoil.il.node import ILControllerPolicy
+
+        self.shield = shield
+        self.shielded = 0
 
         self.il = ILControllerPolicy(model_path)
         self.co = co or COPolicy()
@@ -83,7 +91,7 @@ class ICOILPolicy:
         self.hsa.reset()
 
     def counters(self) -> dict[str, int]:
-        return self.co.counters()
+        return {**self.co.counters(), "shielded_il_frames": self.shielded}
 
     def decide(self, frame: Frame) -> Decision:
         d_il = self.il.decide(frame)
@@ -91,12 +99,18 @@ class ICOILPolicy:
         st = self.hsa.update(probs if probs is not None else [], obstacle_distances(frame))
         d_co = self.co.decide(frame)
         use_il = st.mode == Mode.IL and d_il.mode == MODE_IL
+        note = ""
+        if use_il and self.shield is not None and frame.task is not None:
+            verdict = check_command(frame.ego, d_il.command, frame.boxes, frame.task.lot, self.shield)
+            if not verdict.safe:
+                use_il, self.shielded = False, self.shielded + 1
+                note = f" (shield: IL's command would leave {verdict.clearance_m * 100:+.1f} cm)"
         chosen = d_il if use_il else d_co
         f = lambda v: float(v) if v is not None and math.isfinite(v) else 0.0  # noqa: E731
         return Decision(
             command=chosen.command, mode=MODE_IL if use_il else MODE_CO,
-            detail=f"{'IL' if use_il else 'CO'}: {chosen.detail}",
+            detail=f"{'IL' if use_il else 'CO'}: {chosen.detail}{note}",
             il_time_s=d_il.il_time_s, co_time_s=d_co.co_time_s, uncertainty=f(st.uncertainty),
             complexity=f(st.complexity), ratio=f(st.ratio), lambda_threshold=f(st.lambda_),
             guard_frames_left=st.guard_frames_left, entropy=f(st.omega), path=d_co.path,
-            extra={"switched": st.switched})
+            extra={"switched": st.switched, "shielded": bool(note)})
