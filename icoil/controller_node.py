@@ -361,6 +361,7 @@ class ControllerNode:
                   "malformed_odom": self.s_odom.malformed, "malformed_boxes": self.s_boxes.malformed}
         policy_counts = self.policy.counters() if hasattr(self.policy, "counters") else {}
         values.update(policy_counts)
-        level = 0 if not (self.errors or self.estimator.invalid or self.bad_task or any(policy_counts.values())) else 1
+        level = 0 if not (self.errors or self.estimator.invalid or self.bad_task
+                          or policy_counts.get("solver_timeouts")) else 1
         self.p_diag.publish(msgs.diagnostic_array(stamp, [(level, f"{self.node.name}: inputs", "controller inputs",
                                                            "icoil", values)]), stamp)
