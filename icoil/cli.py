@@ -41,7 +41,7 @@ def make_policy(mode: str, model: str | None = None, hsa_config: str | None = No
                 shield: bool = True):
     if mode == "co":
         from icoil.co.node import COPolicy
-        return COPolicy()
+        return COPolicy(prebuild=True)
     if mode == "il":
         from icoil.il.errors import ILError
         from icoil.il.node import ILControllerPolicy
@@ -53,8 +53,10 @@ def make_policy(mode: str, model: str | None = None, hsa_config: str | None = No
         from icoil.icoil_policy import ICOILPolicy, load_hsa_config
         from icoil.il.errors import ILError
         try:
+            from icoil.co.node import COPolicy
             from icoil.shield import ShieldConfig
-            return ICOILPolicy(model, hsa=load_hsa_config(hsa_config), shield=ShieldConfig() if shield else None)
+            return ICOILPolicy(model, hsa=load_hsa_config(hsa_config), co=COPolicy(prebuild=True),
+                               shield=ShieldConfig() if shield else None)
         except (ILError, FileNotFoundError, ValueError) as exc:
             raise SystemExit(f"icoil drive --mode icoil: {exc}") from exc
     raise SystemExit(f"icoil drive: mode {mode!r} is not available")

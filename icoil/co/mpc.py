@@ -214,6 +214,20 @@ class MPC:
                      time.perf_counter() - t0)
         return self._problems[key]
 
+    def prebuild(self) -> float:
+        """Build every bucket's problem for the solver and its fallback now; returns seconds.
+
+        Built lazily, a bucket the car first needs mid-drive (a pedestrian comes into reach, a
+        noise blob adds a box) stalls that frame by its build time: 0.1-0.5 s per bucket here,
+        longer under load, while the lockstep twin (and the real car) go on at the old command."""
+        t0 = time.perf_counter()
+        names = [self.cfg.solver] + (["ipopt" if self.cfg.solver == "fatrop" else "fatrop"]
+                                     if self.cfg.fallback_solver else [])
+        for name in names:
+            for b in self.cfg.obstacle_buckets:
+                self.problem(b, name)
+        return time.perf_counter() - t0
+
     def select_obstacles(self, state: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """Rows of the boxes within ``reach_m`` of the car over the horizon, nearest first."""
         if len(rows) == 0:

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import logging
 import time
 
 from icoil.co.controller import COConfig, COController
 from icoil.controller_node import Decision, Frame
 
 MODE_CO = 1
+log = logging.getLogger(__name__)
 
 
 class COPolicy:
@@ -15,8 +17,12 @@ class COPolicy:
 
     needs_bev = False
 
-    def __init__(self, config: COConfig | None = None):
+    def __init__(self, config: COConfig | None = None, prebuild: bool = False):
+        """``prebuild``: build every obstacle bucket's solver now (``icoil drive`` does; a
+        bucket built mid-drive stalls that frame by 0.1-0.5 s)."""
         self.controller = COController(config or COConfig())
+        if prebuild:
+            log.info("CO: built the MPC for every obstacle bucket in %.1f s", self.controller.mpc.prebuild())
         self._path_id = None
         self.solve_times: list[float] = []
 
