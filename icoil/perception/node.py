@@ -32,9 +32,6 @@ from keyspace.node import Node
 from keyspace.ratelimit import RateLimitedLog
 
 from .bev import BevConfig, BevTransformer
-
-#: Stamps this far back start a new episode (the controller node uses the same 1 s rule).
-EPISODE_GAP_NS = 1_000_000_000
 from .calibration import CameraCalibration, Pose2D, RigCalibration
 from .detector import DetectorConfig, ObstacleDetector
 from .errors import PerceptionError
@@ -44,6 +41,9 @@ from .tracker import Tracker, TrackerConfig
 __all__ = ["PerceptionNodeConfig", "PerceptionNode"]
 
 log = logging.getLogger(__name__)
+
+#: Stamps this far back start a new episode (the controller node uses the same 1 s rule).
+EPISODE_GAP_NS = 1_000_000_000
 
 
 @dataclass(frozen=True, kw_only=True)
