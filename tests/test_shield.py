@@ -13,7 +13,7 @@ from icoil.co.lowlevel import BRAKE, Command
 from icoil.controller_node import Frame
 from icoil.hsa import HSAConfig, Mode
 from icoil.icoil_policy import ICOILPolicy
-from icoil.shield import ShieldConfig, check_command, rollout
+from icoil.shield import check_command, rollout
 from keyspace import msgs
 from .helpers import tiny_il_checkpoint
 

@@ -85,12 +85,13 @@ class KinematicPlant(Plant):
     """Powertrain model + kinematic bicycle, integrated exactly over arcs per step."""
 
     def __init__(self, config: PowertrainConfig | None = None, *, x_m: float = 0.0,
-                 y_m: float = 0.0, yaw_rad: float = 0.0, state_of_charge: float = 1.0) -> None:
+                 y_m: float = 0.0, yaw_rad: float = 0.0, speed_mps: float = 0.0,
+                 steer_rad: float = 0.0, state_of_charge: float = 1.0) -> None:
         self.config = config or PowertrainConfig()
         self._x, self._y, self._yaw = x_m, y_m, yaw_rad
-        self._v = 0.0
-        self._steer = 0.0
-        self._reverse = False
+        self._v = speed_mps
+        self._steer = steer_rad
+        self._reverse = speed_mps < 0.0
         self._hand_brake = False
         self._soc = state_of_charge
         self._current = self.config.IDLE_CURRENT_A

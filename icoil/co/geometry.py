@@ -183,6 +183,24 @@ def footprint_clearance(fp: Footprint, x, y, yaw, rows: np.ndarray) -> np.ndarra
     return d.min(axis=(-1, -2)) - fp.circle_radius_m
 
 
+def moving_footprint_clearance(fp: Footprint, x, y, yaw, t_s, rows: np.ndarray) -> np.ndarray:
+    """Per pose: smallest (circle distance - circle radius) to the boxes moved to time ``t_s``
+    at their constant velocity (rows 6:8); ``x, y, yaw, t_s`` shape (S,). ``inf`` with no boxes."""
+    x = np.asarray(x, float)
+    if len(rows) == 0:
+        return np.full(x.shape, np.inf)
+    t = np.asarray(t_s, float)
+    c = fp.circles_world(x, y, yaw)                                      # (S, n, 2)
+    bx = rows[None, :, 0] + t[:, None] * rows[None, :, 6]               # (S, K)
+    by = rows[None, :, 1] + t[:, None] * rows[None, :, 7]
+    dx = c[:, :, None, 0] - bx[:, None, :]                              # (S, n, K)
+    dy = c[:, :, None, 1] - by[:, None, :]
+    u = rows[:, 2] * dx + rows[:, 3] * dy
+    v = -rows[:, 3] * dx + rows[:, 2] * dy
+    d = np.hypot(np.maximum(np.abs(u) - rows[:, 4], 0.0), np.maximum(np.abs(v) - rows[:, 5], 0.0))
+    return d.min(axis=(1, 2)) - fp.circle_radius_m
+
+
 def wall_clearance(fp: Footprint, x, y, yaw, lot: LotBounds) -> np.ndarray:
     """Smallest distance (m) of any footprint corner inside the lot rectangle, per pose."""
     c = fp.corners_world(x, y, yaw)

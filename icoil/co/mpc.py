@@ -35,7 +35,8 @@ import numpy as np
 
 from icoil.co.deadline import DeadlineRunner
 from icoil.co.errors import SolveTimeoutError
-from icoil.co.geometry import Footprint, LotBounds, box_distance, boxes_to_rows, wall_clearance
+from icoil.co.geometry import (Footprint, LotBounds, box_distance, boxes_to_rows,
+                               moving_footprint_clearance, wall_clearance)
 
 __all__ = ["MPCConfig", "MPCResult", "MPC", "NX", "NU"]
 
@@ -214,6 +215,13 @@ class MPC:
                      time.perf_counter() - t0)
         return self._problems[key]
 
+    def _solver_order(self, solver: str | None) -> list[str]:
+        """``solver`` alone when named; else the configured one, then its fallback."""
+        if solver is not None:
+            return [solver]
+        first = self.cfg.solver
+        return [first] + (["ipopt" if first == "fatrop" else "fatrop"] if self.cfg.fallback_solver else [])
+
     def prebuild(self) -> float:
         """Build every bucket's problem for the solver and its fallback now; returns seconds.
 
@@ -221,9 +229,7 @@ class MPC:
         noise blob adds a box) stalls that frame by its build time: 0.1-0.5 s per bucket here,
         longer under load, while the lockstep twin (and the real car) go on at the old command."""
         t0 = time.perf_counter()
-        names = [self.cfg.solver] + (["ipopt" if self.cfg.solver == "fatrop" else "fatrop"]
-                                     if self.cfg.fallback_solver else [])
-        for name in names:
+        for name in self._solver_order(None):
             for b in self.cfg.obstacle_buckets:
                 self.problem(b, name)
         return time.perf_counter() - t0
@@ -275,10 +281,7 @@ class MPC:
             self.reset()
             return MPCResult(False, "infeasible_start", *empty, time.perf_counter() - t0, "none",
                              len(rows))
-        order = [solver or cfg.solver]
-        if cfg.fallback_solver and solver is None:
-            order.append("ipopt" if order[0] == "fatrop" else "fatrop")
-        order = [n for n in order if n not in self.benched]
+        order = [n for n in self._solver_order(solver) if n not in self.benched]
         if not order:
             return MPCResult(False, "no_solver", *empty, time.perf_counter() - t0, "none", len(rows))
         res = None
@@ -392,15 +395,7 @@ class MPC:
         worst = float(np.min(wall_clearance(self.fp, states[:, 0], states[:, 1], states[:, 2], lot))
                       - wall_m)
         if len(rows):
-            t = (k0 + np.arange(len(states))) * cfg.dt_s                       # (S,)
-            c = self.fp.circles_world(states[:, 0], states[:, 1], states[:, 2])  # (S, n, 2)
-            bx = rows[None, :, 0] + t[:, None] * rows[None, :, 6]               # (S, K)
-            by = rows[None, :, 1] + t[:, None] * rows[None, :, 7]
-            dx = c[:, :, None, 0] - bx[:, None, :]                              # (S, n, K)
-            dy = c[:, :, None, 1] - by[:, None, :]
-            u = rows[:, 2] * dx + rows[:, 3] * dy
-            v = -rows[:, 3] * dx + rows[:, 2] * dy
-            d = np.hypot(np.maximum(np.abs(u) - rows[:, 4], 0.0),
-                         np.maximum(np.abs(v) - rows[:, 5], 0.0))
-            worst = min(worst, float(d.min()) - self.fp.circle_radius_m - d_safe)
+            t = (k0 + np.arange(len(states))) * cfg.dt_s
+            c = moving_footprint_clearance(self.fp, states[:, 0], states[:, 1], states[:, 2], t, rows)
+            worst = min(worst, float(c.min()) - d_safe)
         return worst

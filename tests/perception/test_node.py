@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 import threading
 import time
+from contextlib import contextmanager
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -18,25 +20,35 @@ from twin.scenarios import make_scenario
 from twin.sim import TwinSim
 
 
-def test_twin_to_perception_to_detections(zenoh_config):
-    config = TwinConfig().override("judge", timeout_s=1.5)
-    got_det: list = []
-    got_bev: list = []
+@contextmanager
+def lockstep_rig(zenoh_config, config: TwinConfig, throttle: float):
+    """A lockstep twin with cameras, a perceive node, and a controller stand-in that answers
+    every odometry with ``throttle``; ``rig.detections`` collects what perception publishes."""
     with Node("twin", "/twin", config=zenoh_config) as tn, Node("perception", "/twin", config=zenoh_config) as pn, \
             Node("ctl", "/twin", config=zenoh_config) as cn, TwinSim(config) as sim, \
             PerceptionNode(pn, PerceptionNodeConfig()) as perception:
+        rig = SimpleNamespace(ctl=cn, sim=sim, perception=perception, detections=[])
         cmd = cn.create_publisher(topics.CONTROL_CMD.resolve("/twin"), topics.CONTROL_CMD.typename)
         cn.create_subscription(topics.ODOM.resolve("/twin"), topics.ODOM.typename,
-                               lambda m, i: cmd.publish(msgs.vehicle_control(msgs.stamp_ns(m.header), throttle=0.2)))
+                               lambda m, i: cmd.publish(msgs.vehicle_control(msgs.stamp_ns(m.header),
+                                                                             throttle=throttle)))
         cn.create_subscription(topics.DETECTIONS.resolve("/twin"), topics.DETECTIONS.typename,
-                               lambda m, i: got_det.append(m))
+                               lambda m, i: rig.detections.append(m))
+        rig.twin = TwinNode(sim, tn, TwinNodeConfig(lockstep=True, compute_latency="zero", cameras=True,
+                                                    command_wait_s=2.0))
+        yield rig
+
+
+def test_twin_to_perception_to_detections(zenoh_config):
+    config = TwinConfig().override("judge", timeout_s=1.5)
+    got_bev: list = []
+    with lockstep_rig(zenoh_config, config, throttle=0.2) as rig:
+        cn, sim, perception, twin, got_det = rig.ctl, rig.sim, rig.perception, rig.twin, rig.detections
         cn.create_subscription(topics.BEV_IMAGE.resolve("/twin"), topics.BEV_IMAGE.typename,
                                lambda m, i: got_bev.append(m), qos=SENSOR_QOS)
         # bad input first: a malformed image (data shorter than step x height) is counted, not fatal
         bad = cn.create_publisher(topics.CAMERA_IMAGE.resolve("/twin", "front"), topics.CAMERA_IMAGE.typename,
                                   SENSOR_QOS)
-        twin = TwinNode(sim, tn, TwinNodeConfig(lockstep=True, compute_latency="zero", cameras=True,
-                                                command_wait_s=2.0))
         time.sleep(0.5)
         img = msgs.image(np.zeros((4, 4, 3), np.uint8), 1, "twin/front_optical")
         img.data = img.data[:10]
@@ -90,18 +102,9 @@ def test_a_new_episode_is_seen_through_its_own_odometry(zenoh_config):
     odometry at the same stamp (that bug put boxes where the car had been, and the car into a
     pedestrian, in every bench episode after a chunk's first)."""
     config = TwinConfig().override("judge", timeout_s=2.0)
-    got: list = []
     episodes = []
-    with Node("twin", "/twin", config=zenoh_config) as tn, Node("perception", "/twin", config=zenoh_config) as pn, \
-            Node("ctl", "/twin", config=zenoh_config) as cn, TwinSim(config) as sim, \
-            PerceptionNode(pn, PerceptionNodeConfig()) as perception:
-        cmd = cn.create_publisher(topics.CONTROL_CMD.resolve("/twin"), topics.CONTROL_CMD.typename)
-        cn.create_subscription(topics.ODOM.resolve("/twin"), topics.ODOM.typename,
-                               lambda m, i: cmd.publish(msgs.vehicle_control(msgs.stamp_ns(m.header), throttle=0.0)))
-        cn.create_subscription(topics.DETECTIONS.resolve("/twin"), topics.DETECTIONS.typename,
-                               lambda m, i: got.append(m))
-        twin = TwinNode(sim, tn, TwinNodeConfig(lockstep=True, compute_latency="zero", cameras=True,
-                                                command_wait_s=2.0))
+    with lockstep_rig(zenoh_config, config, throttle=0.0) as rig:
+        sim, perception, twin, got = rig.sim, rig.perception, rig.twin, rig.detections
         time.sleep(0.5)
         for seed in (1, 2):
             n0 = perception.counts["frames"]
