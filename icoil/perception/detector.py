@@ -1,8 +1,10 @@
 """h: oriented obstacle boxes from the surround images.
 
 Method (docs/perception.md):
-1. Colour classes per camera (colours.py): red = parked car, yellow = pedestrian; the pixels
-   that show the ego car itself (rays that hit its body box) are masked out.
+1. Colour classes per camera (colours.py): red = parked car, yellow = pedestrian, after a white
+   balance against the floor's known colour; in noisy images (floor noise >= ``close_noise``)
+   the class masks are closed (pinholes would be false contact edges); the pixels that show
+   the ego car itself (rays that hit its body box) are masked out.
 2. Silhouette edges per image column: an object pixel whose lower neighbour is background is a
    ground-contact point (the object's near bottom edge, z = 0); one whose upper neighbour is
    background lies on the far edge of the object's top face (z = the class's known height).
@@ -34,7 +36,7 @@ import numpy as np
 
 from .bev import EgoBox, self_mask
 from .calibration import CameraCalibration, Pose2D, RigCalibration, ground_points, project_points
-from .colours import ColourRules, classify
+from .colours import ColourRules, classify, floor_stats
 from .errors import ConfigError, ImageError
 from .fits import ObjectPrior, fit_box, fit_circle, wrap_angle
 from .metrics import oriented_iou
@@ -63,6 +65,8 @@ class DetectorConfig:
     top_margin_m: float = 0.02  # top points are used only when the camera is this much above the top
     edge_angle_deg: float = 60.0  # silhouette normals within this of the world's down (up) are contact (top) edges
     min_blob_px: int = 6  # colour blobs smaller than this (image noise) are dropped
+    close_px: int = 3  # class masks of noisy images are closed with a square this size (0 / 1: never) ...
+    close_noise: float = 2.0  # ... when the floor's pixel noise (colours.floor_stats) is at least this (levels)
     refine: RefineConfig = field(default_factory=RefineConfig)  # silhouette refinement (refine.py)
     refine_min_support: int = 0  # clusters with fewer silhouette points are not refined (noise blobs)
     exclude_min_dist_m: float = 0.35  # fits at least this far apart are different objects (refine.exclude_others)
@@ -140,6 +144,9 @@ class ObstacleDetector:
         self._labels: dict[str, list] = {}
         self._hints: dict[str, np.ndarray] = {}
         self._frame = 0
+        k = self.config.close_px
+        self._close = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k)) if k > 1 else None
+        self.last_offsets: dict[str, np.ndarray] = {}  # the white balance of the last frame, per camera
         self._track_cost: dict[int, float] = {}  # track id -> mean cost of its last refinement
 
     # -- stage 1-2: silhouette points ------------------------------------------------------
@@ -161,18 +168,25 @@ class ObstacleDetector:
             present.append((ci, img))
         if not present:
             return {c: (np.zeros((0, 2)), np.zeros(0, bool), np.zeros(0, np.int16)) for c in self.priors}
+        stats = [floor_stats(img, cfg.colours) for _, img in present]  # white balance and noise per image
+        offsets = [o for o, _ in stats]
+        self.last_offsets = {self._tables[ci].cam.name: o for (ci, _), o in zip(present, offsets)}
         if len({img.shape[1] for _, img in present}) == 1:  # one classify call on the stacked images
-            red_all, yellow_all = classify(np.concatenate([img for _, img in present]), cfg.colours)
+            stack_off = np.concatenate([np.broadcast_to(o, (img.shape[0], 1, 3)) for (_, img), o in zip(present, offsets)])
+            red_all, yellow_all = classify(np.concatenate([img for _, img in present]), cfg.colours, stack_off)
         else:
-            pairs = [classify(img, cfg.colours) for _, img in present]
+            pairs = [classify(img, cfg.colours, o) for (_, img), o in zip(present, offsets)]
             red_all, yellow_all = np.concatenate([p[0] for p in pairs]), np.concatenate([p[1] for p in pairs])
         row = 0
-        for ci, img in present:
+        for (ci, img), (_, noise) in zip(present, stats):
             t = self._tables[ci]
             cam = t.cam
             H, W = cam.height_px, cam.width_px
             red, yellow = red_all[row:row + H], yellow_all[row:row + H]
             row += H
+            if self._close is not None and noise >= cfg.close_noise:  # noise pinholes: false contact edges
+                red = cv2.morphologyEx(red.view(np.uint8), cv2.MORPH_CLOSE, self._close).view(bool)
+                yellow = cv2.morphologyEx(yellow.view(np.uint8), cv2.MORPH_CLOSE, self._close).view(bool)
             red &= ~t.self_mask
             yellow &= ~t.self_mask
             blocked = red | yellow | t.self_mask  # a neighbour here hides the object's true edge

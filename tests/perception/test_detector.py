@@ -52,6 +52,23 @@ def test_detector_finds_near_objects_with_small_centre_error(sim, level, seed):
     assert fp <= 0.5 * total, (fp, total)
 
 
+def test_detector_on_hard_level_frames_balances_and_closes_the_noisy_masks(sim):
+    """Hard-level images (colour shift, blur, pixel noise): seed 5, 6 frames. Measured: 18/24
+    near objects within 10 cm and no false box; without the white balance and mask closing
+    (DetectorConfig(colours=ColourRules(floor_rgb=None), close_px=0)) 12/24 and 4 false."""
+    det, found, total, fp = None, 0, 0, 0
+    for fr, pose, gt, counts in drive_frames(sim, "hard", 5, 24, every=4):
+        det = det or ObstacleDetector(rig_of(fr))
+        ds = det.detect({n: f.rgb for n, f in fr.items()}, pose)
+        for g in (g for g in gt if counts.get(g.object_id, 0) >= 20 and _near(pose, g)):
+            total += 1
+            found += min((math.hypot(d.x_m - g.x_m, d.y_m - g.y_m) for d in ds if d.class_id == g.kind),
+                         default=math.inf) <= 0.10
+        fp += sum(1 for d in ds if min((math.hypot(d.x_m - g.x_m, d.y_m - g.y_m) for g in gt), default=9) > 0.3)
+    assert total >= 12
+    assert found / total >= 0.65 and fp <= 2, (found, total, fp)
+
+
 def test_detections_carry_both_frames_consistently(sim):
     for fr, pose, gt, counts in drive_frames(sim, "normal", 3, 1):
         ds = ObstacleDetector(rig_of(fr)).detect({n: f.rgb for n, f in fr.items()}, pose)
@@ -250,3 +267,45 @@ def test_colour_rules_out_of_range_are_a_config_error():
     from icoil.perception.errors import ConfigError
     with pytest.raises(ConfigError):
         ColourRules(red_max_g_pct=140)
+
+
+def test_white_balance_undoes_the_hard_levels_colour_shift_on_twin_frames(sim):
+    """The hard level shifts each image's colours (+-25 brightness, +-12 per channel); the floor
+    gives the shift back, and the classes survive it (measured over 6 seeds x 20 frames:
+    pedestrian pixels classed yellow 63 % -> 87 %, curb pixels classed yellow 6.2 % -> 0.1 %)."""
+    from icoil.perception.colours import ColourRules, classify, floor_offset
+    from twin.sim import FLOOR_ID, WALL_ID_BASE
+    on, off = ColourRules(), ColourRules(floor_rgb=None)
+    hits = {("on", "ped"): [0, 0], ("off", "ped"): [0, 0], ("on", "wall"): [0, 0], ("off", "wall"): [0, 0]}
+    shifts = []
+    for fr, pose, gt, counts in drive_frames(sim, "hard", 12, 40, every=4):
+        peds = [g.object_id for g in gt if g.kind == PEDESTRIAN]
+        for f in fr.values():
+            floor = f.rgb[f.segmentation == FLOOR_ID]
+            true = np.median(floor, axis=0) - np.asarray(on.floor_rgb)
+            est = floor_offset(f.rgb, on)
+            assert np.all(np.abs(est - true) <= 2), (est, true)
+            shifts.append(np.abs(true).max())
+            for name, rules in (("on", on), ("off", off)):
+                _, yellow = classify(f.rgb, rules, floor_offset(f.rgb, rules))
+                for what, m in (("ped", np.isin(f.segmentation, peds)),
+                                ("wall", (f.segmentation >= WALL_ID_BASE) & (f.segmentation < WALL_ID_BASE + 4))):
+                    hits[name, what][0] += int(yellow[m].sum())
+                    hits[name, what][1] += int(m.sum())
+    assert max(shifts) >= 10  # the frames were shifted (else this test shows nothing)
+    rate = {k: a / max(n, 1) for k, (a, n) in hits.items()}
+    assert hits["on", "ped"][1] >= 500, hits
+    assert rate["on", "ped"] >= 0.8 and rate["on", "ped"] > rate["off", "ped"] + 0.05, rate
+    assert rate["on", "wall"] <= 0.01 < rate["off", "wall"], rate  # seed 12: 83 % / 76 % and 0.1 % / 9 %
+
+
+def test_white_balance_is_a_no_op_on_clean_frames_and_off_without_floor(sim):
+    from icoil.perception.colours import ColourRules, floor_offset
+    for fr, *_ in drive_frames(sim, "normal", 3, 1):
+        for f in fr.values():
+            assert np.all(floor_offset(f.rgb, ColourRules()) == 0)
+    black = np.zeros((120, 160, 3), np.uint8)  # low chroma and dark: "floor" at 0, clipped to the bound
+    assert np.all(floor_offset(black, ColourRules()) == -48)
+    white = np.full((120, 160, 3), 250, np.uint8)  # no floor-like pixel at all: no correction
+    assert np.all(floor_offset(white, ColourRules()) == 0)
+    assert np.all(floor_offset(black, ColourRules(floor_rgb=None)) == 0)
