@@ -45,7 +45,14 @@ class TrackerConfig:
     strong_points: int = 0  # a track born of a detection with fewer silhouette points waits for a 2nd hit (0: off)
     yaw_gain: float = 0.3  # exponential smoothing of the box heading (moving classes)
     static_classes: tuple[str, ...] = ("parked_car",)
-    static_forget: float = 0.985  # per update, on a static track's accumulated weights
+    static_forget: float = 0.95  # per view step of travel (0.985 per frame at the bench's 0.3 m/s), on a static track's weights
+    # A static track's measurements count (and its old ones are forgotten) by how far the camera
+    # moved since its last fused one: views from one standing pose share their error (a car
+    # stopped 0.6 m from a parked car saw it 9 cm off for 25 s; per-frame fusion and forgetting
+    # walked the track there, and the planner then found its start in collision).
+    view_step_m: float = 0.05  # ego travel (m, + view_yaw_m_per_rad x turn) that makes a view new
+    view_yaw_m_per_rad: float = 0.3
+    view_min_weight: float = 0.0  # a measurement from the same view counts this much (nothing new is seen)
     sigma0_m: float = 0.01  # measurement sigma = sigma0 + sigma_r2 * range^2 (range from the footprint centre)
     sigma_r2_m: float = 0.02
     sigma_t0_m: float = 0.005  # across the line of sight: sigma_t = sigma_t0 + sigma_t1 * range (bearing is precise)
@@ -96,6 +103,7 @@ class _State:
     info: np.ndarray = field(default_factory=lambda: np.zeros((2, 2)))  # static: sum of R^-1
     wxy: np.ndarray = field(default_factory=lambda: np.zeros(2))  # static: sum of R^-1 z
     yaw_hist: np.ndarray | None = None  # static: complex per bin, sum of w e^{2 i yaw}
+    view: tuple[float, float, float] | None = None  # static: ego pose (odom x, y, yaw) at the last fusion
 
 
 class Tracker:
@@ -144,12 +152,6 @@ class Tracker:
         used_t, used_d = set(), set()
         H = np.zeros((2, 4))
         H[0, 0] = H[1, 1] = 1.0
-        for t in self._tracks:
-            if t.static:
-                t.wsum *= cfg.static_forget
-                t.info *= cfg.static_forget
-                t.wxy *= cfg.static_forget
-                t.yaw_hist *= cfg.static_forget
         for _, ti, di in pairs:
             if ti in used_t or di in used_d:
                 continue
@@ -215,12 +217,38 @@ class Tracker:
         U = np.array([[c, -s], [s, c]])
         return U @ np.diag([sr * sr, st * st]) @ U.T
 
+    def _novelty(self, t: _State, view: tuple[float, float, float]) -> float:
+        """How new ``view`` (ego pose) is for static track ``t``: 1 for its first measurement
+        or after ``view_step_m`` of travel since the last fused one, ``view_min_weight`` at the same pose."""
+        cfg = self.config
+        if t.view is None or cfg.view_step_m <= 0:
+            return 1.0
+        moved = math.hypot(view[0] - t.view[0], view[1] - t.view[1]) + cfg.view_yaw_m_per_rad * abs(
+            math.remainder(view[2] - t.view[2], 2 * math.pi))
+        return min(1.0, max(cfg.view_min_weight, moved / cfg.view_step_m))
+
+    @staticmethod
+    def _viewpoint(d: Detection) -> tuple[float, float, float]:
+        """The ego pose (odom) a detection was made from: its two frames give it."""
+        yaw = d.yaw_rad - d.base_yaw_rad
+        c, s = math.cos(yaw), math.sin(yaw)
+        return (d.x_m - (c * d.base_x_m - s * d.base_y_m), d.y_m - (s * d.base_x_m + c * d.base_y_m), yaw)
+
     def _fuse_static(self, t: _State, d: Detection, sigma: float, R: np.ndarray) -> None:
         """Information-weighted running mean of a static track's position (weights R^-1);
-        heading from the histogram mode (scalar weights 1 / sigma^2)."""
-        w = 1.0 / sigma ** 2
+        heading from the histogram mode (scalar weights 1 / sigma^2). Weights, and the
+        forgetting of the older ones, scale with the view's novelty (:meth:`_novelty`)."""
+        view = self._viewpoint(d)
+        nu = self._novelty(t, view)
+        t.view = view
+        forget = self.config.static_forget ** nu
+        t.wsum *= forget
+        t.info *= forget
+        t.wxy *= forget
+        t.yaw_hist *= forget
+        w = nu / sigma ** 2
         t.wsum += w
-        Ri = np.linalg.inv(R)
+        Ri = nu * np.linalg.inv(R)
         t.info += Ri
         t.wxy += Ri @ np.array([d.x_m, d.y_m])
         xy = np.linalg.solve(t.info, t.wxy)

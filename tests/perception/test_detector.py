@@ -237,6 +237,30 @@ def test_static_fusion_weights_depth_less_than_bearing_and_ignores_held_detectio
     assert (out[0].x_m, out[0].y_m) == (t.x_m, t.y_m) and out[0].hits == t.hits + 1
 
 
+@pytest.mark.parametrize("step_m,expect_max_m", [(0.05, 0.01), (0.0, None)])
+def test_a_standing_cars_repeated_biased_view_does_not_walk_a_static_track(step_m, expect_max_m):
+    """Driving up to a parked car at (1, 0.5) (2 cm per frame, true measurements), then 600
+    frames (30 s) standing 0.6 m from it, every view 9 cm off (one pose, one error: as on hard
+    seed 520). Views count by the ego's travel (TrackerConfig.view_step_m); with that off
+    (step 0, the old per-frame fusion and forgetting) the track walks to the biased view."""
+    from icoil.perception.tracker import TrackerConfig
+    tr = Tracker(TrackerConfig(view_step_m=step_m))
+    k = 0
+    for k in range(30):  # up to the standing pose
+        out = tr.update(k * 50_000_000, [_det(1.0, 0.5, ego=(0.5 - 0.02 * (29 - k), 0.1, 0.5))])
+    assert math.hypot(out[0].x_m - 1.0, out[0].y_m - 0.5) < 1e-6
+    for j in range(600):
+        out = tr.update((k + 1 + j) * 50_000_000, [_det(1.0, 0.41, ego=(0.5, 0.1, 0.5))])
+    off = math.hypot(out[0].x_m - 1.0, out[0].y_m - 0.5)
+    if expect_max_m is None:
+        assert off > 0.08  # the old rule converges on the biased view
+    else:
+        assert off < expect_max_m, off
+        for m in range(10):  # the car moves on and sees it right again: the track comes back
+            out = tr.update((k + 601 + m) * 50_000_000, [_det(1.0, 0.5, ego=(0.5 - 0.05 * (m + 1), 0.1, 0.5))])
+        assert math.hypot(out[0].x_m - 1.0, out[0].y_m - 0.5) < 0.02
+
+
 def test_a_one_frame_blob_does_not_coast_but_a_confirmed_track_does():
     """Hard-level noise: a detection seen once is reported that frame only; a track with
     ``coast_min_hits`` detections keeps being reported (coasting) when missed."""
