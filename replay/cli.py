@@ -157,8 +157,10 @@ def inspect_main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _make_policy(mode: str, sets: list[str], model: str | None):
-    """A fresh controller policy of ``mode``; ``sets`` override COConfig (CO only)."""
+def _make_policy(mode: str, sets: list[str], model: str | None, hsa_config: str | None = None,
+                 shield: bool = True):
+    """A fresh controller policy of ``mode``; ``sets`` override COConfig (CO only); for icoil,
+    ``hsa_config`` and ``shield`` as ``icoil drive --hsa-config / --no-shield``."""
     from .overrides import apply_overrides
 
     if mode == "co":
@@ -170,7 +172,7 @@ def _make_policy(mode: str, sets: list[str], model: str | None):
         raise ReplayError(f"--set applies to --mode co (COConfig); mode {mode} has no overrides")
     from icoil.cli import make_policy
 
-    return make_policy(mode, model)
+    return make_policy(mode, model, hsa_config, shield=shield)
 
 
 def resim_main(argv: list[str] | None = None) -> int:
@@ -184,8 +186,12 @@ def resim_main(argv: list[str] | None = None) -> int:
 
     p = argparse.ArgumentParser(prog="icoil resim", description=resim_main.__doc__)
     p.add_argument("recording", metavar="IN.mcap")
-    p.add_argument("--mode", default="co", help="controller mode: co, il (default co)")
-    p.add_argument("--model", metavar="PATH", help="IL checkpoint for --mode il")
+    p.add_argument("--mode", default="co", help="controller mode: co, il, icoil (default co)")
+    p.add_argument("--model", metavar="PATH", help="IL checkpoint for --mode il / icoil")
+    p.add_argument("--hsa-config", metavar="FILE.toml",
+                   help="--mode icoil: the HSA thresholds the recorded run used (as icoil drive)")
+    p.add_argument("--no-shield", action="store_true",
+                   help="--mode icoil: the recorded run had no IL safety check (icoil drive --no-shield)")
     p.add_argument("--ns", default=None, help="vehicle namespace (default /twin; /car with --can)")
     p.add_argument("--boxes", default="ground-truth", choices=("ground-truth", "perception"),
                    help="which boxes the recorded controller used (as icoil drive --boxes)")
@@ -223,7 +229,7 @@ def resim_main(argv: list[str] | None = None) -> int:
             cfg = ResimConfig(namespace=args.ns or "/twin", boxes=args.boxes, tol=args.tol,
                               ignore=tuple(args.ignore), inputs_wait_s=args.inputs_wait,
                               stop_at_first=args.first)
-            policy = _make_policy(args.mode, args.sets, args.model)
+            policy = _make_policy(args.mode, args.sets, args.model, args.hsa_config, shield=not args.no_shield)
             with tqdm(total=count_frames(rec, cfg), unit="frame", file=sys.stderr,
                       disable=args.no_progress) as bar:
                 result = resim(rec, policy, cfg, bar.update)

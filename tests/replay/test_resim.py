@@ -131,3 +131,14 @@ def test_cli_errors_exit_2(demo_mcap, tmp_path, capsys):
     assert "unknown setting 'mpc.nope'" in capsys.readouterr().err
     assert resim_main([str(tmp_path / "missing.mcap"), "--no-progress"]) == 2
     assert resim_main([str(demo_mcap), "--ns", "/car", "--no-progress"]) == 2
+
+
+def test_resim_builds_the_icoil_policy_the_recording_was_driven_with():
+    """`icoil resim --mode icoil --no-shield` re-runs a `icoil drive --no-shield` recording with
+    the same controller (the IL safety check off); the demo test resims the default (check on)."""
+    from replay.cli import _make_policy
+
+    policy = _make_policy("icoil", [], None, shield=False)
+    assert policy.shield is None
+    with pytest.raises(SystemExit, match="no-such.toml"):
+        _make_policy("icoil", [], None, hsa_config="/nonexistent/no-such.toml")
