@@ -109,7 +109,7 @@ class _Views:
         """Per candidate pose (C x 3: x, y, yaw in base_link), the sum over the pixels of
         |coverage - target|; coverage = clip(0.5 + signed distance (px) of the pixel centre
         inside the projected convex silhouette, 0, 1) (a box-filtered edge). A candidate
-        behind a camera costs 0 there."""
+        with a vertex behind a camera costs that view's every pixel."""
         C = len(poses)
         k = np.empty((C, 5))
         k[:, :2] = poses[:, :2]
@@ -129,7 +129,10 @@ class _Views:
             d *= sigma
             d += 0.5
             np.clip(d, 0.0, 1.0, out=d)
-            out += np.where(ok[i], d.sum(axis=1, dtype=np.float64), 0.0)  # behind the camera: 0
+            # a candidate with a vertex behind the camera cannot be drawn there: every pixel
+            # counts as wrong (it used to count as right, and near the car the descent walked
+            # boxes behind the camera: a parked car 0.6 m off the front corner came out 9 cm wrong)
+            out += np.where(ok[i], d.sum(axis=1, dtype=np.float64), float(len(sigma)))
         return out
 
     def _edge_lines(self, poses: np.ndarray, uv: np.ndarray) -> np.ndarray:

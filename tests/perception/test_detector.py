@@ -168,6 +168,36 @@ def test_silhouette_refinement_recovers_a_far_parked_car_pose(sim):
     assert checked >= 2
 
 
+def test_refinement_of_a_parked_car_reaching_behind_a_camera_stays_on_it(sim):
+    """The car 0.6 m from a parked car off its front-right corner (hard validation seed 520,
+    images without noise): the parked car reaches behind the front and right cameras' image
+    planes. A candidate pose with a vertex behind a camera used to cost 0 in that view, and
+    the refinement walked the box 9 cm off (toward the car); now such a pose costs the
+    view's every pixel and the box stays within 2 cm."""
+    import dataclasses
+
+    from icoil.perception.detector import PARKED_CAR
+    from twin.scenarios import make_scenario
+
+    sc = make_scenario("hard", 520)
+    sim.reset(dataclasses.replace(sc, image_noise=False, start_pose=(-0.549, 0.106, -0.526)))
+    fr = sim.render()
+    pose = pose_of(sim)
+    car = min((g for g in sim.objects(include_walls=False) if g.kind == PARKED_CAR),
+              key=lambda g: math.hypot(g.x_m - pose.x, g.y_m - pose.y))
+    rig = rig_of(fr)
+    lx, ly = pose.to_local(np.array([[car.x_m, car.y_m]]))[0]
+    c, s = math.cos(car.yaw_rad - pose.yaw), math.sin(car.yaw_rad - pose.yaw)
+    corners = np.array([[lx + c * a - s * b, ly + s * a + c * b, z] for a in (-0.23, 0.23)
+                         for b in (-0.145, 0.145) for z in (0.0, 0.12)])
+    behind = [cam.name for cam in rig.cameras
+              if ((corners @ np.linalg.inv(cam.T_base_cam)[:3, :3].T + np.linalg.inv(cam.T_base_cam)[:3, 3])[:, 2] < 0).any()]
+    assert "front" in behind  # the case under test
+    ds = ObstacleDetector(rig).detect({n: f.rgb for n, f in fr.items()}, pose)
+    err = min(math.hypot(d.x_m - car.x_m, d.y_m - car.y_m) for d in ds if d.class_id == PARKED_CAR)
+    assert err < 0.02, err
+
+
 def test_hull_edge_lines_give_the_signed_distance_inside_the_convex_hull():
     """The vectorised silhouette (projected solid edges, hull test per edge) equals OpenCV's
     convex hull: inside it, the min over the lines is the distance to the hull boundary."""
