@@ -1,12 +1,12 @@
 """Pixel classes by colour: parked cars (red) and pedestrians (yellow) against the grey floor,
 white lines, green goal mark and orange-brown curbs. Integer rules on rgb8.
 
-Before the rules, each image is white-balanced against the floor: the hard level (and a real
-camera's auto exposure) adds a per-image brightness offset (+-25) and colour shift (+-12 per
-channel), which alone pushed 37 % of pedestrian pixels out of the yellow class and 6 % of the
+Before the rules, each image is white-balanced against the floor: the hard level adds a
+per-image brightness offset (+-25) and colour shift (+-12 per channel) (a real camera's
+exposure and white balance drift likewise, if not additively), which alone pushed 37 % of pedestrian pixels out of the yellow class and 6 % of the
 curb's into it (measured on twin frames, docs/perception.md). The floor is most of every image
 and one known colour (``floor_rgb``), so the median of the image's low-chroma, not-bright
-pixels minus ``floor_rgb`` is that offset (within 1 level on the twin's hard frames); it is
+pixels minus ``floor_rgb`` is that offset (within 2 levels on the twin's hard frames); it is
 subtracted before the rules. The same pixels give the image's noise (robust sigma), by which
 the detector decides to close its class masks (pixel noise punches holes in them)."""
 

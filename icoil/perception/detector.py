@@ -146,7 +146,6 @@ class ObstacleDetector:
         self._frame = 0
         k = self.config.close_px
         self._close = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k)) if k > 1 else None
-        self.last_offsets: dict[str, np.ndarray] = {}  # the white balance of the last frame, per camera
         self._track_cost: dict[int, float] = {}  # track id -> mean cost of its last refinement
 
     # -- stage 1-2: silhouette points ------------------------------------------------------
@@ -170,7 +169,6 @@ class ObstacleDetector:
             return {c: (np.zeros((0, 2)), np.zeros(0, bool), np.zeros(0, np.int16)) for c in self.priors}
         stats = [floor_stats(img, cfg.colours) for _, img in present]  # white balance and noise per image
         offsets = [o for o, _ in stats]
-        self.last_offsets = {self._tables[ci].cam.name: o for (ci, _), o in zip(present, offsets)}
         if len({img.shape[1] for _, img in present}) == 1:  # one classify call on the stacked images
             stack_off = np.concatenate([np.broadcast_to(o, (img.shape[0], 1, 3)) for (_, img), o in zip(present, offsets)])
             red_all, yellow_all = classify(np.concatenate([img for _, img in present]), cfg.colours, stack_off)
