@@ -53,9 +53,9 @@ class PlannerConfig:
     spacing_m: float = 0.05
     max_expansions: int = 6000
     max_time_s: float = 0.5   # a failing search must not stall the control loop
-    # A start closer than clearance_m to a box: first look for a path with the full clearance
-    # everywhere beyond this distance of the start (it backs out), then, failing that, one that
-    # only never gets closer than the start (0: that one alone). Without it the path hugged a
+    # A start closer than clearance_m to a box: first look for a path that gets the full
+    # clearance back within this much travel (backs out), then, failing that, one that only
+    # never gets closer than the start (0: that one alone). Without it the path hugged a
     # parked car 1 cm off the corner, which the MPC (held to "no closer") could not follow.
     escape_m: float = 0.25
     static_speed_mps: float = 0.05

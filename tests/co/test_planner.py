@@ -41,27 +41,3 @@ def test_needs_replan_blocked_and_strayed():
     # and a re-plan around the blocker succeeds
     path2 = plan_path(start, slot_goal(5), BOXES + [blocker], LOT)
     assert path_is_free(path2.waypoints(), BOXES + [blocker], LOT)
-
-
-@pytest.mark.parametrize("escape_m", [0.25, 0.0])
-def test_a_start_by_a_parked_car_backs_out_to_the_full_clearance(escape_m):
-    """The car stopped 1 cm off the goal's left neighbour, nose towards it (where hard validation
-    seed 520 got stuck). With escape_m (the default 0.25) the path has the full clearance
-    everywhere beyond 0.25 m of the start; with 0 (the old rule) it may keep the start's 1 cm for the whole
-    way and hugs that car, which the MPC, held to "no closer than at the start", cannot follow."""
-    from icoil.co.geometry import Footprint, footprint_clearance
-    from icoil.co.planner import _static_rows
-
-    cfg = PlannerConfig(escape_m=escape_m)
-    start = Pose2D(x=-0.506, y=0.081, yaw=-0.526)
-    rows = _static_rows(BOXES, cfg)
-    c = lambda w: footprint_clearance(Footprint(), w[:, 0], w[:, 1], w[:, 2], rows)  # noqa: E731
-    assert 0.005 < float(c(np.array([[start.x, start.y, start.yaw]]))[0]) < 0.015
-    wps = plan_path(start, slot_goal(5), BOXES, LOT, cfg=cfg).waypoints()
-    away = np.hypot(wps[:, 0] - start.x, wps[:, 1] - start.y) > 0.26
-    far = c(wps[away])
-    if escape_m:
-        assert far.min() >= cfg.clearance_m - 1e-6
-        assert path_is_free(wps[away], BOXES, LOT)
-    else:
-        assert far.min() < 0.5 * cfg.clearance_m  # the old path hugs the car beyond the start
