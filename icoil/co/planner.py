@@ -53,11 +53,6 @@ class PlannerConfig:
     spacing_m: float = 0.05
     max_expansions: int = 6000
     max_time_s: float = 0.5   # a failing search must not stall the control loop
-    # A start closer than clearance_m to a box: first look for a path that gets the full
-    # clearance back within this much travel (backs out), then, failing that, one that only
-    # never gets closer than the start (0: that one alone). Without it the path hugged a
-    # parked car 1 cm off the corner, which the MPC (held to "no closer") could not follow.
-    escape_m: float = 0.25
     static_speed_mps: float = 0.05
     stray_m: float = 0.25
     stray_yaw_rad: float = 0.6
@@ -144,33 +139,12 @@ def plan_path(start: Pose2D, goal: Pose2D, boxes, lot: LotBounds,
     t0 = time.perf_counter()
     rows = _static_rows(boxes, cfg)
     # a start already closer than the clearance to a box (a pedestrian planned around where it
-    # stands) would admit no first step; then the path may keep that distance, never less:
-    # near the start only (escape_m), else anywhere
-    c0 = math.inf
+    # stands) would admit no first step; then the path may keep that distance, never less
+    clear = cfg.clearance_m
     if len(rows):
         c0 = float(np.min(footprint_clearance(fp, np.array([start.x]), np.array([start.y]),
                                               np.array([start.yaw]), rows)))
-    near = max(0.0, c0 - 0.005)
-    if c0 < cfg.clearance_m and cfg.escape_m > 0:
-        try:
-            return _search(start, goal, rows, lot, fp, cfg, near, cfg.escape_m, t0, t0 + cfg.max_time_s / 2)
-        except PlanningError as exc:
-            log.debug("no path back to the full clearance within %.2f m (%s): keeping the start's",
-                      cfg.escape_m, exc)
-    return _search(start, goal, rows, lot, fp, cfg, min(cfg.clearance_m, near), math.inf, t0,
-                   t0 + cfg.max_time_s)
-
-
-def _search(start: Pose2D, goal: Pose2D, rows: np.ndarray, lot: LotBounds, fp: Footprint,
-            cfg: PlannerConfig, clear_near: float, escape_m: float, t0: float, deadline: float) -> ReferencePath:
-    """Hybrid A*: samples within ``escape_m`` of the start need ``clear_near``, the others
-    ``cfg.clearance_m``."""
-
-    def clear_at(xs, ys):
-        if escape_m == math.inf:
-            return clear_near
-        return np.where(np.hypot(xs - start.x, ys - start.y) < escape_m, clear_near, cfg.clearance_m)
-
+        clear = min(clear, max(0.0, c0 - 0.005))
     n_sub = max(1, int(round(cfg.step_m / cfg.sample_m)))
     kappas = (1.0 / cfg.turn_radius_m, 0.0, -1.0 / cfg.turn_radius_m)
     yaw_res = 2 * math.pi / cfg.yaw_bins
@@ -189,6 +163,7 @@ def _search(start: Pose2D, goal: Pose2D, rows: np.ndarray, lot: LotBounds, fp: F
     heap = [(h(start.x, start.y, start.yaw), 0)]
     closed: set = set()
     expansions = 0
+    deadline = t0 + cfg.max_time_s
     while heap and expansions < cfg.max_expansions and (expansions % 50 or time.perf_counter() < deadline):
         _, idx = heapq.heappop(heap)
         x, y, yaw, d0, g, _, _ = nodes[idx]
@@ -199,7 +174,7 @@ def _search(start: Pose2D, goal: Pose2D, rows: np.ndarray, lot: LotBounds, fp: F
         expansions += 1
         shot = _rs_shot((x, y, yaw), goal, cfg)
         if shot is not None and np.all(_free(fp, rows, lot, cfg, shot[0][:, 0], shot[0][:, 1],
-                                             shot[0][:, 2], clear_at(shot[0][:, 0], shot[0][:, 1]))):
+                                             shot[0][:, 2], clear)):
             chain = [shot[0]]
             while idx >= 0:
                 chain.append(nodes[idx][6])
@@ -217,7 +192,7 @@ def _search(start: Pose2D, goal: Pose2D, rows: np.ndarray, lot: LotBounds, fp: F
         xs = np.concatenate([c[2] for c in cand])
         ys = np.concatenate([c[3] for c in cand])
         ths = np.concatenate([c[4] for c in cand])
-        ok = _free(fp, rows, lot, cfg, xs, ys, ths, clear_at(xs, ys)).reshape(len(cand), n_sub).all(axis=1)
+        ok = _free(fp, rows, lot, cfg, xs, ys, ths, clear).reshape(len(cand), n_sub).all(axis=1)
         for (direction, kappa, xs_, ys_, ths_), good in zip(cand, ok):
             if not good:
                 continue
