@@ -162,12 +162,14 @@ def box_distance(px: np.ndarray, py: np.ndarray, rows: np.ndarray) -> np.ndarray
     ``px, py`` shape S, ``rows`` (K, 8) in :meth:`Box.as_row` layout; returns S + (K,).
     """
     px, py = np.asarray(px, float)[..., None], np.asarray(py, float)[..., None]
-    dx, dy = px - rows[:, 0], py - rows[:, 1]
+    return _offset_distance(px - rows[:, 0], py - rows[:, 1], rows)
+
+
+def _offset_distance(dx: np.ndarray, dy: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Distance to each box of points given by their offsets (..., K) from the box centres."""
     u = rows[:, 2] * dx + rows[:, 3] * dy
     v = -rows[:, 3] * dx + rows[:, 2] * dy
-    du = np.maximum(np.abs(u) - rows[:, 4], 0.0)
-    dv = np.maximum(np.abs(v) - rows[:, 5], 0.0)
-    return np.hypot(du, dv)
+    return np.hypot(np.maximum(np.abs(u) - rows[:, 4], 0.0), np.maximum(np.abs(v) - rows[:, 5], 0.0))
 
 
 def footprint_clearance(fp: Footprint, x, y, yaw, rows: np.ndarray) -> np.ndarray:
@@ -193,11 +195,7 @@ def moving_footprint_clearance(fp: Footprint, x, y, yaw, t_s, rows: np.ndarray) 
     c = fp.circles_world(x, y, yaw)                                      # (S, n, 2)
     bx = rows[None, :, 0] + t[:, None] * rows[None, :, 6]               # (S, K)
     by = rows[None, :, 1] + t[:, None] * rows[None, :, 7]
-    dx = c[:, :, None, 0] - bx[:, None, :]                              # (S, n, K)
-    dy = c[:, :, None, 1] - by[:, None, :]
-    u = rows[:, 2] * dx + rows[:, 3] * dy
-    v = -rows[:, 3] * dx + rows[:, 2] * dy
-    d = np.hypot(np.maximum(np.abs(u) - rows[:, 4], 0.0), np.maximum(np.abs(v) - rows[:, 5], 0.0))
+    d = _offset_distance(c[:, :, None, 0] - bx[:, None, :], c[:, :, None, 1] - by[:, None, :], rows)  # (S, n, K)
     return d.min(axis=(1, 2)) - fp.circle_radius_m
 
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from .errors import ConfigError
 
-__all__ = ["ColourRules", "classify", "floor_offset", "floor_stats"]
+__all__ = ["ColourRules", "classify", "floor_stats"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -73,11 +73,6 @@ def floor_stats(rgb: np.ndarray, rules: ColourRules) -> tuple[np.ndarray, float]
     noise = 1.4826 * float(np.partition(dev, n // 2)[n // 2])
     off = np.clip(med - np.asarray(rules.floor_rgb, np.int16), -rules.balance_max, rules.balance_max)
     return off.astype(np.int16), noise
-
-
-def floor_offset(rgb: np.ndarray, rules: ColourRules) -> np.ndarray:
-    """The offset of :func:`floor_stats` alone."""
-    return floor_stats(rgb, rules)[0]
 
 
 def classify(rgb: np.ndarray, rules: ColourRules, offset: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -327,7 +327,7 @@ def test_white_balance_undoes_the_hard_levels_colour_shift_on_twin_frames(sim):
     """The hard level shifts each image's colours (+-25 brightness, +-12 per channel); the floor
     gives the shift back, and the classes survive it (measured over 6 seeds x 20 frames:
     pedestrian pixels classed yellow 63 % -> 87 %, curb pixels classed yellow 6.2 % -> 0.1 %)."""
-    from icoil.perception.colours import ColourRules, classify, floor_offset
+    from icoil.perception.colours import ColourRules, classify, floor_stats
     from twin.sim import FLOOR_ID, WALL_ID_BASE
     on, off = ColourRules(), ColourRules(floor_rgb=None)
     hits = {("on", "ped"): [0, 0], ("off", "ped"): [0, 0], ("on", "wall"): [0, 0], ("off", "wall"): [0, 0]}
@@ -337,11 +337,11 @@ def test_white_balance_undoes_the_hard_levels_colour_shift_on_twin_frames(sim):
         for f in fr.values():
             floor = f.rgb[f.segmentation == FLOOR_ID]
             true = np.median(floor, axis=0) - np.asarray(on.floor_rgb)
-            est = floor_offset(f.rgb, on)
+            est = floor_stats(f.rgb, on)[0]
             assert np.all(np.abs(est - true) <= 2), (est, true)
             shifts.append(np.abs(true).max())
             for name, rules in (("on", on), ("off", off)):
-                _, yellow = classify(f.rgb, rules, floor_offset(f.rgb, rules))
+                _, yellow = classify(f.rgb, rules, floor_stats(f.rgb, rules)[0])
                 for what, m in (("ped", np.isin(f.segmentation, peds)),
                                 ("wall", (f.segmentation >= WALL_ID_BASE) & (f.segmentation < WALL_ID_BASE + 4))):
                     hits[name, what][0] += int(yellow[m].sum())
@@ -354,12 +354,12 @@ def test_white_balance_undoes_the_hard_levels_colour_shift_on_twin_frames(sim):
 
 
 def test_white_balance_is_a_no_op_on_clean_frames_and_off_without_floor(sim):
-    from icoil.perception.colours import ColourRules, floor_offset
+    from icoil.perception.colours import ColourRules, floor_stats
     for fr, *_ in drive_frames(sim, "normal", 3, 1):
         for f in fr.values():
-            assert np.all(floor_offset(f.rgb, ColourRules()) == 0)
+            assert np.all(floor_stats(f.rgb, ColourRules())[0] == 0)
     black = np.zeros((120, 160, 3), np.uint8)  # low chroma and dark: "floor" at 0, clipped to the bound
-    assert np.all(floor_offset(black, ColourRules()) == -48)
+    assert np.all(floor_stats(black, ColourRules())[0] == -48)
     white = np.full((120, 160, 3), 250, np.uint8)  # no floor-like pixel at all: no correction
-    assert np.all(floor_offset(white, ColourRules()) == 0)
-    assert np.all(floor_offset(black, ColourRules(floor_rgb=None)) == 0)
+    assert np.all(floor_stats(white, ColourRules())[0] == 0)
+    assert np.all(floor_stats(black, ColourRules(floor_rgb=None))[0] == 0)
