@@ -109,3 +109,29 @@ def test_bench_through_ray_client(tmp_path, ray_head):
         except subprocess.TimeoutExpired:
             server.kill()
             server.wait()
+
+
+def test_a_chunk_keeps_the_recording_of_a_failed_episode_only(tmp_path):
+    """--record-failures: the episode that times out leaves a readable MCAP of its topics; the
+    one that parks leaves none."""
+    from mcap.reader import make_reader
+
+    from icoil.evaluation.runner import ChunkTask, run_chunk
+
+    rec = tmp_path / "failures"
+    parks = run_chunk(ChunkTask(method="co", level="easy", seeds=(1000,), boxes="ground-truth",
+                                domain_id=7, record_dir=str(rec)))
+    assert parks.error is None and [r["outcome"] for r in parks.records] == ["success"]
+    assert not rec.exists() or not list(rec.iterdir())
+    short = run_chunk(ChunkTask(method="co", level="easy", seeds=(1001,), boxes="ground-truth",
+                                domain_id=8, timeout_s=2.0, record_dir=str(rec)))
+    assert short.error is None and [r["outcome"] for r in short.records] == ["timeout"]
+    path = rec / "co_easy_1001.mcap"
+    assert short.records[0]["recording"] == str(path)
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    topics = {ch.topic: summary.statistics.channel_message_counts.get(cid, 0)
+              for cid, ch in summary.channels.items()}
+    assert topics.get("/twin/odom", 0) >= 30          # 2 s at 20 Hz, lockstep
+    assert topics.get("/twin/control/cmd", 0) >= 30
+    assert "/twin/parking/task" in topics

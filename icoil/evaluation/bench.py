@@ -44,6 +44,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run the tasks on Ray: HOST:PORT (a cluster's GCS address, from a cluster node), "
                         "ray://HOST:PORT (Ray Client, from outside), or 'local' for a Ray instance started here")
     p.add_argument("--no-sensitivity", action="store_true", help="skip the Fig. 8 sweep")
+    p.add_argument("--record-failures", metavar="DIR",
+                   help="record every episode (all topics) and keep the MCAP of each one that does not "
+                        "park as DIR/<method>_<level>_<seed>.mcap, for `icoil resim` / `icoil play` "
+                        "(on a cluster: on the node that ran it)")
     p.add_argument("--out", default="out/bench", help="output folder (default out/bench)")
     add_log_args(p)
     return p
@@ -52,7 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
 def plan_tasks(args) -> tuple[list[ChunkTask], list[ChunkTask]]:
     n = args.episodes or (4 if args.quick else DEFAULT_EPISODES)
     seeds = list(range(args.seed, args.seed + n))
-    main_tasks = [ChunkTask(method=m, level=lv, seeds=tuple(seeds[i:i + args.chunk]), boxes=args.boxes)
+    rec = getattr(args, "record_failures", None)
+    main_tasks = [ChunkTask(method=m, level=lv, seeds=tuple(seeds[i:i + args.chunk]), boxes=args.boxes,
+                            record_dir=str(Path(rec).resolve()) if rec else None)
                   for m in args.methods for lv in args.levels for i in range(0, n, args.chunk)]
     sens: list[ChunkTask] = []
     if not args.no_sensitivity and "icoil" in args.methods:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -32,6 +33,9 @@ class ChunkTask:
     domain_id: int = 0
     timeout_s: float | None = None
     extra_drive_args: tuple[str, ...] = ()
+    # record each episode's key space (every topic) and keep the MCAP of those that fail, as
+    # <record_dir>/<method>_<level>_<seed>.mcap, on the machine that runs the chunk
+    record_dir: str | None = None
 
     @property
     def needs_perception(self) -> bool:
@@ -104,7 +108,9 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
             if missing:
                 raise RuntimeError(f"the controller did not come up ({', '.join(missing)} missing)")
             seeds = list(task.seeds)
-            for lo, hi in _runs(seeds):
+            # recording: one twin run per seed, so that each episode gets a file of its own
+            runs = [(s_, s_) for s_ in sorted(seeds)] if task.record_dir else _runs(seeds)
+            for lo, hi in runs:
                 args = ["twin", "--level", task.level, "--seed", str(lo), "--episodes", str(hi - lo + 1),
                         "--lockstep", "--start", task.start, "--command-wait", "10",
                         "--out", str(tmpd / f"rec_{lo}.json"), *zargs]
@@ -116,8 +122,11 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
                     args += ["--timeout", str(task.timeout_s)]
                 if not task.needs_perception:
                     args.append("--no-cameras")
-                _icoil(args, env, log).wait()
-                data = json.loads((tmpd / f"rec_{lo}.json").read_text())
+                if task.record_dir:
+                    data = _recorded(task, lo, ep, tmpd, lambda: _icoil(args, env, log).wait())
+                else:
+                    _icoil(args, env, log).wait()
+                    data = json.loads((tmpd / f"rec_{lo}.json").read_text())
                 result.records += data if isinstance(data, list) else [data]
         except Exception as exc:  # a chunk reports, the campaign goes on
             result.error = f"{type(exc).__name__}: {exc}"
@@ -137,6 +146,32 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
                 result.error += "\n" + (tmpd / "nodes.log").read_text()[-2000:]
     result.wall_s = time.perf_counter() - t0
     return result
+
+
+def _recorded(task: ChunkTask, seed: int, endpoint: str, tmpd: Path, run) -> list[dict]:
+    """Run one episode (``run()``) with a recorder on; keep its MCAP when it did not park."""
+    from keyspace.session import SessionConfig, close_session, open_session
+    from replay.record import Recorder
+
+    mcap = tmpd / f"rec_{seed}.mcap"
+    session = open_session(SessionConfig(connect=(endpoint,), domain_id=task.domain_id))
+    try:
+        with Recorder(session, mcap, domain_id=task.domain_id):
+            run()
+            time.sleep(0.3)   # the last commands and statuses in flight
+    finally:
+        close_session(session)
+    data = json.loads((tmpd / f"rec_{seed}.json").read_text())
+    records = data if isinstance(data, list) else [data]
+    if any(r.get("outcome") != "success" for r in records):
+        dest = Path(task.record_dir) / f"{task.method}_{task.level}_{seed}.mcap"
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        shutil.move(str(mcap), dest)
+        for r in records:
+            r["recording"] = str(dest)
+    else:
+        mcap.unlink(missing_ok=True)
+    return records
 
 
 def _runs(seeds: list[int]) -> list[tuple[int, int]]:

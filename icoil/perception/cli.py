@@ -9,6 +9,7 @@ log = logging.getLogger(__name__)
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the perception node (BEV g, detector h, tracker) on a namespace's cameras."""
     from keyspace.cli import StopFlag, add_log_args, add_zenoh_args, session_config, setup_logging
 
     p = argparse.ArgumentParser(prog="icoil perceive", description=__doc__.splitlines()[0])
