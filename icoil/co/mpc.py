@@ -74,6 +74,11 @@ class MPCConfig:
     mu_init: float = 1e-4
     jit: bool = False               # compile the NLP functions to C (needs a C compiler)
     max_solve_s: float | None = 1.0  # wall-clock bound on one solver call (None: unbounded)
+    # A box reaching at most this far into the car at the start is taken for what it must be, a
+    # perception error (the car is not touching it: contact ends the episode, or hits the real
+    # car): the pair is held to "no deeper than now", so the car may back away from it. Deeper
+    # overlaps, or any with a wall, are refused ("infeasible_start": brake).
+    max_start_overlap_m: float = 0.05
 
 
 @dataclasses.dataclass(frozen=True)
@@ -277,7 +282,10 @@ class MPC:
         empty = (np.zeros((H + 1, NX)), np.zeros((H, NU)))
         if not np.all(np.isfinite(state)) or not np.all(np.isfinite(ref)):
             return MPCResult(False, "invalid_input", *empty, time.perf_counter() - t0, "none", len(rows))
-        if self._clearance(state[None, :], rows, lot, 0, d_safe_m=0.0) < -cfg.constraint_tol_m:
+        wide = LotBounds(x_min=-1e6, x_max=1e6, y_min=-1e6, y_max=1e6)
+        box0 = self._clearance(state[None, :], rows, wide, 0, d_safe_m=0.0) if len(rows) else np.inf
+        wall0 = self._clearance(state[None, :], rows[:0], lot, 0, d_safe_m=0.0)
+        if wall0 < -cfg.constraint_tol_m or box0 < -max(cfg.constraint_tol_m, cfg.max_start_overlap_m):
             self.reset()
             return MPCResult(False, "infeasible_start", *empty, time.perf_counter() - t0, "none",
                              len(rows))
@@ -369,11 +377,12 @@ class MPC:
         states, inputs = z[:, :NX], z[:H, NX:]
         status = str(stats.get("return_status", "unknown"))
         ok = bool(stats.get("success", False)) and np.all(np.isfinite(z))
-        # pairs relaxed by _relax_close_pairs are held to "no closer than at the start"
+        # pairs relaxed by _relax_close_pairs are held to "no closer than at the start" (no
+        # deeper, for a box that overlaps the car at the start)
         d_eff = cfg.d_safe_m
         if len(rows):
             wide = LotBounds(x_min=-1e6, x_max=1e6, y_min=-1e6, y_max=1e6)
-            d_eff = min(d_eff, max(0.0, self._clearance(state[None, :], rows, wide, 0, d_safe_m=0.0)))
+            d_eff = min(d_eff, self._clearance(state[None, :], rows, wide, 0, d_safe_m=0.0))
         if ok and self._clearance(states[1:], rows, lot, 1, d_safe_m=d_eff,
                                   wall_margin_m=cfg.wall_margin_m) < -cfg.constraint_tol_m:
             ok, status = False, "constraint_violation"

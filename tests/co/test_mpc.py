@@ -86,6 +86,37 @@ def test_infeasible_start_gives_safe_fallback(mpc):
     assert not res.ok
 
 
+def test_a_box_a_little_into_the_car_at_the_start_lets_it_back_away_never_deeper(mpc):
+    """Perception put a parked car's box 1.5 cm into the standing car's nose (the car is not
+    touching it, or the episode would have ended). Refusing to move left the car braking
+    beside it until the timeout (bench easy seed 1007); held to no deeper than now, the car
+    backs away, and a reference into the box gets no plan that goes deeper."""
+    from icoil.co.geometry import footprint_clearance
+
+    nose = FP.circle_offsets_m[-1] + FP.circle_radius_m      # rear axle to the covering circles' front
+    box = Box(x=nose - 0.015 + 0.15, y=0.5, yaw=0.0, length_m=0.3, width_m=0.3)
+    rows = boxes_to_rows([box])
+    state = np.array([0.0, 0.5, 0.0, 0.0, 0.0])
+    c0 = float(footprint_clearance(FP, state[:1], state[1:2], state[2:3], rows)[0])
+    assert -0.02 < c0 < -0.01
+    H = CFG.horizon
+    back = np.zeros((H, 5))
+    back[:, 0] = -0.2 * CFG.dt_s * np.arange(1, H + 1)
+    back[:, 1], back[:, 2], back[:, 4] = 0.5, 1.0, -0.2
+    mpc.reset()
+    res = mpc.solve(state, back, [box], LOT, -1)
+    assert res.ok, res.status
+    c = footprint_clearance(FP, res.states[1:, 0], res.states[1:, 1], res.states[1:, 2], rows)
+    assert c.min() >= c0 - CFG.constraint_tol_m and c[-1] > 0.05     # out, never deeper on the way
+    mpc.reset()
+    res = mpc.solve(state, straight_ref(0.0, 0.5), [box], LOT, 1)
+    if res.ok:
+        c = footprint_clearance(FP, res.states[1:, 0], res.states[1:, 1], res.states[1:, 2], rows)
+        assert c.min() >= c0 - CFG.constraint_tol_m
+    deep = Box(x=nose - 0.08 + 0.15, y=0.5, yaw=0.0, length_m=0.3, width_m=0.3)   # 8 cm in: refused
+    assert mpc.solve(state, back, [deep], LOT, -1).status == "infeasible_start"
+
+
 def test_controller_brakes_on_infeasible_start_and_bad_input():
     ctl = COController()
     task = ParkingTask(goal=slot_goal(5), lot=LOT)
