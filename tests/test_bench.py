@@ -135,3 +135,26 @@ def test_a_chunk_keeps_the_recording_of_a_failed_episode_only(tmp_path):
     assert topics.get("/twin/odom", 0) >= 30          # 2 s at 20 Hz, lockstep
     assert topics.get("/twin/control/cmd", 0) >= 30
     assert "/twin/parking/task" in topics
+
+
+def test_calibrate_writes_the_best_candidate_to_the_config(tmp_path):
+    """`icoil calibrate` end to end on one validation seed per candidate: the sweep has a row per
+    (lambda, T), the config it writes loads as the HSA settings of the best one."""
+    from icoil.icoil_policy import load_hsa_config
+
+    cfg, out = tmp_path / "hsa.toml", tmp_path / "cal"
+    proc = subprocess.run([*ICOIL, "calibrate", "--lambdas", "0.001", "1000", "--levels", "easy", "--episodes", "1",
+                           "--workers", "2", "--config", str(cfg), "--out", str(out)],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr[-2000:]
+    sweep = json.loads((out / "sweep.json").read_text())
+    assert [(s["lambda_"], s["window_frames"], s["episodes"]) for s in sweep] == [(0.001, 20, 1), (1000.0, 20, 1)]
+    # lambda 1000 leaves IL in charge almost always, lambda 0.001 hands CO the scene
+    assert sweep[0]["il_share"] < sweep[1]["il_share"]
+    hsa = load_hsa_config(cfg)
+    best = max(sweep, key=lambda s: (s["success_rate"], -s["collisions"], -(s["parking_time_mean_s"] or 1e9)))
+    assert hsa.lambda_ == best["lambda_"] and hsa.guard_frames == 20
+    assert f"best: lambda {best['lambda_']}" in proc.stdout
+    bad = subprocess.run([*ICOIL, "calibrate", "--seed", "998", "--episodes", "5", "--config", str(cfg)],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "below 1000" in bad.stderr

@@ -1,5 +1,6 @@
-"""``icoil bridge`` (the vehicle bridge on the key space) and ``icoil ecu`` (the car-side ECU
-emulator on a CAN bus, driving a kinematic plant or the twin's car)."""
+"""``icoil bridge`` (the vehicle bridge on the key space), ``icoil ecu`` (the car-side ECU
+emulator on a CAN bus, driving a kinematic plant or the twin's car) and ``icoil hil`` (one
+parking episode over vcan, :mod:`vehicle_bridge.hil`)."""
 
 from __future__ import annotations
 
@@ -78,7 +79,6 @@ def bridge_main(argv: list[str] | None = None) -> int:
     from keyspace.cli import StopFlag, session_config, setup_logging
     from keyspace.node import Node
 
-    from .bridge import BridgeConfig
     from .errors import VehicleBridgeError
     from .node import BridgeNode, BridgeNodeConfig, TappedBridgeCore
     from .runner import BridgeRunner
@@ -163,3 +163,28 @@ def ecu_main(argv: list[str] | None = None) -> int:
         if node is not None:
             node.close()
     return 0 if runner.loop_errors == 0 else 1
+
+
+def hil_main(argv: list[str] | None = None) -> int:
+    """Run one HIL parking episode over vcan (see vehicle_bridge/hil.py and docs/hil.md)."""
+    import logging
+
+    from . import hil
+
+    args = hil.build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        rc, record = hil.run(args)
+    except hil.HILError as exc:
+        print(f"icoil hil: {exc}", file=sys.stderr)
+        return exc.code
+    if record is not None:
+        h = record["hil"]
+        pt = record.get("parking_time_s")
+        err = record.get("final_pose_error", {}).get("position_m")
+        print(f"hil {h['where']} {args.level} seed {args.seed}: {record['outcome']} parking time "
+              f"{pt if pt is None else round(pt, 1)} s; position error {err if err is None else round(err, 3)} m "
+              f"(bridge odometry: {h.get('odom_position_error_m')} m); timings {h['timings']}; "
+              f"loop latency ms {h['loop_latency_ms']}", flush=True)
+    return rc

@@ -182,25 +182,32 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Run one HIL parking episode over vcan (see the module docstring)."""
-    args = build_parser().parse_args(argv)
+class HILError(RuntimeError):
+    """The episode could not run (set-up missing, a process that did not come up); ``code`` is
+    the exit status (2: fix the set-up or the options)."""
+
+    def __init__(self, message: str, code: int = 1):
+        super().__init__(message)
+        self.code = code
+
+
+def run(args: argparse.Namespace) -> tuple[int, dict | None]:
+    """One HIL episode (``args`` from :func:`build_parser`): (exit status, the episode record,
+    None after a set-up only). Raises :class:`HILError` when it cannot run; everything started
+    is stopped before it returns or raises."""
     _exit_on_sigterm()
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     cache = Path(args.cache).resolve()
     if args.setup_only:
-        return run_setup(cache)
+        return run_setup(cache), None
     where = args.where
     if where == "auto":
         where = "host" if vcan_on_host() else "vm"
     elif where == "host" and not vcan_on_host():
-        print("icoil hil: this kernel has no vcan (try --where vm)", file=sys.stderr)
-        return 2
+        raise HILError("this kernel has no vcan (try --where vm)", code=2)
     if args.setup and where == "vm":  # a kernel with vcan needs no VM set-up
         rc = run_setup(cache)
         if rc:
-            return rc
+            return rc, None
     run_dir = Path(args.logs).resolve() if args.logs else cache / f"run-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}"
     run_dir.mkdir(parents=True, exist_ok=True)
     for stale in ("stop", "ecu.ready", "bridge.ready", "guest.done"):
@@ -230,8 +237,7 @@ def main(argv: list[str] | None = None) -> int:
             kernel = find_kernel(cache)
             vng = shutil.which("vng", path=f"{Path(sys.executable).parent}:{os.environ.get('PATH', '')}")
             if kernel is None or vng is None:
-                print(f"icoil hil: no VM set-up in {cache} (run `icoil hil --setup-only`)", file=sys.stderr)
-                return 2
+                raise HILError(f"no VM set-up in {cache} (run `icoil hil --setup-only`)", code=2)
             start("router", icoil("router", "--listen", router_ep))
             script = run_dir / "guest.sh"
             script.write_text(guest_script(run_dir, args.boot_timeout + args.timeout + 120, args.vm_timeout_scale,
@@ -253,18 +259,15 @@ def main(argv: list[str] | None = None) -> int:
         endpoints = [procs[n] for n in procs if n in ("vm", "ecu", "bridge")]
         if not _wait_files([run_dir / "ecu.ready", run_dir / "bridge.ready"], args.boot_timeout,
                            lambda: all(p.poll() is None for p in endpoints)):
-            print(f"icoil hil: the bridge/ECU did not come up ({where}); logs in {run_dir}", file=sys.stderr)
-            return 1
+            raise HILError(f"the bridge/ECU did not come up ({where}); logs in {run_dir}")
         timings["can_endpoints_up_s"] = round(time.monotonic() - t0, 1)
         if not _wait_for_odom(router_ep, args.boot_timeout):
-            print(f"icoil hil: no {NS}/odom from the bridge reached the host; logs in {run_dir}", file=sys.stderr)
-            return 1
+            raise HILError(f"no {NS}/odom from the bridge reached the host; logs in {run_dir}")
         timings["odom_on_host_s"] = round(time.monotonic() - t0, 1)
         z = ["--connect", router_ep]
         start("controller", icoil("drive", "--mode", "co", "--ns", NS, "--boxes", "ground-truth", *z))
         if not _wait_for_node(router_ep, f"{NS}/icoil_co", 120):
-            print(f"icoil hil: the controller did not come up; logs in {run_dir}", file=sys.stderr)
-            return 1
+            raise HILError(f"the controller did not come up; logs in {run_dir}")
         from keyspace import msgs, topics
 
         t_ep = time.monotonic()
@@ -288,8 +291,7 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 twin_rc = twin.wait(args.timeout * 2 + 60)
             except subprocess.TimeoutExpired:
-                print("icoil hil: the twin did not finish in time", file=sys.stderr)
-                return 1
+                raise HILError("the twin did not finish in time")
             with probe_lock:
                 loop_ms = probe.summary()
             last = at_end[0] if at_end else odom.latest()
@@ -327,10 +329,9 @@ def _exit_on_sigterm() -> None:
 
 
 def _report(out: Path, args, where: str, run_dir: Path, timings: dict, rc: int,
-            final_odom: list[float] | None = None, loop_ms: dict | None = None) -> int:
+            final_odom: list[float] | None = None, loop_ms: dict | None = None) -> tuple[int, dict]:
     if not out.is_file():
-        print(f"icoil hil: no episode record; logs in {run_dir}", file=sys.stderr)
-        return 1
+        raise HILError(f"no episode record; logs in {run_dir}")
     record = json.loads(out.read_text())
     record["hil"] = {"where": where, "timings": timings, "logs": str(run_dir),
                      "bridge_diagnostics": _last_line(run_dir / "bridge.log", "icoil bridge:"),
@@ -339,13 +340,7 @@ def _report(out: Path, args, where: str, run_dir: Path, timings: dict, rc: int,
     if final_odom and goal:  # where the controller believed the car was, against the goal
         record["hil"]["odom_position_error_m"] = round(math.hypot(final_odom[0] - goal[0], final_odom[1] - goal[1]), 4)
     out.write_text(json.dumps(record, indent=2))
-    pt = record.get("parking_time_s")
-    err = record.get("final_pose_error", {}).get("position_m")
-    print(f"hil {where} {args.level} seed {args.seed}: {record['outcome']} parking time "
-          f"{pt if pt is None else round(pt, 1)} s; position error {err if err is None else round(err, 3)} m "
-          f"(bridge odometry: {record['hil'].get('odom_position_error_m')} m); timings {timings}; "
-          f"loop latency ms {record['hil']['loop_latency_ms']}", flush=True)
-    return 0 if rc == 0 and record.get("outcome") == "success" else 1
+    return (0 if rc == 0 and record.get("outcome") == "success" else 1), record
 
 
 def _session(router_ep: str):
@@ -373,6 +368,3 @@ def _wait_for_node(router_ep: str, fqn: str, timeout_s: float) -> bool:
         finally:
             graph.close()
 
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,6 +1,7 @@
 """``icoil bench``: the paper's evaluation. iCOIL, IL-only and CO-only on easy, normal and hard,
 N seeds each, in parallel processes (or Ray tasks on a cluster), then ``table.md`` (the
-paper's Table), ``results.json`` and ``sensitivity.png`` (the paper's Fig. 8).
+paper's Table), ``results.json`` and ``sensitivity.png`` (the paper's Fig. 8). The command
+itself is :func:`icoil.evaluation.cli.bench_main`.
 
 Evaluation seeds start at 1000; tuning (``icoil calibrate``) and training (``icoil collect``)
 use seeds below 1000, so no evaluation episode was ever seen by either.
@@ -8,11 +9,6 @@ use seeds below 1000, so no evaluation episode was ever seen by either.
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
-import sys
-import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import replace
 from pathlib import Path
@@ -23,34 +19,6 @@ LEVELS = ("easy", "normal", "hard")
 EVAL_SEED0 = 1000
 #: Binomial 95 % half-width 1.96 sqrt(p (1-p) / N) <= 3 % at p = 0.95 needs N >= 203.
 DEFAULT_EPISODES = 205
-
-
-def build_parser() -> argparse.ArgumentParser:
-    from keyspace.cli import add_log_args
-
-    p = argparse.ArgumentParser(prog="icoil bench", description=main.__doc__)
-    p.add_argument("--quick", action="store_true", help="a few episodes per cell (CI): 4 seeds, small sensitivity")
-    p.add_argument("--episodes", type=int, help=f"seeds per method and level (default {DEFAULT_EPISODES}: "
-                                                 "a +-3 %% interval at 95 %% success)")
-    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
-    p.add_argument("--levels", nargs="+", default=list(LEVELS), choices=LEVELS)
-    p.add_argument("--boxes", default="perception", choices=("perception", "ground-truth"),
-                   help="CO's boxes (default: the full perception path)")
-    p.add_argument("--seed", type=int, default=EVAL_SEED0, help="first evaluation seed (default 1000)")
-    p.add_argument("--chunk", type=int, default=5, help="episodes per task (default 5)")
-    p.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 2) // 2),
-                   help="parallel tasks on this machine (default: half the cores)")
-    p.add_argument("--cluster", metavar="ADDRESS",
-                   help="run the tasks on Ray: HOST:PORT (a cluster's GCS address, from a cluster node), "
-                        "ray://HOST:PORT (Ray Client, from outside), or 'local' for a Ray instance started here")
-    p.add_argument("--no-sensitivity", action="store_true", help="skip the Fig. 8 sweep")
-    p.add_argument("--record-failures", metavar="DIR",
-                   help="record every episode (all topics) and keep the MCAP of each one that does not "
-                        "park as DIR/<method>_<level>_<seed>.mcap, for `icoil resim` / `icoil play` "
-                        "(on a cluster: on the node that ran it)")
-    p.add_argument("--out", default="out/bench", help="output folder (default out/bench)")
-    add_log_args(p)
-    return p
 
 
 def plan_tasks(args) -> tuple[list[ChunkTask], list[ChunkTask]]:
@@ -192,54 +160,3 @@ def plot_sensitivity(results: list[ChunkResult], out_png: Path) -> dict:
     plt.close(fig)
     return summary
 
-
-def main(argv: list[str] | None = None) -> int:
-    """Evaluate iCOIL, IL-only and CO-only on easy, normal and hard (the paper's Table and Fig. 8)."""
-    args = build_parser().parse_args(argv)
-    from keyspace.cli import setup_logging
-    from tqdm import tqdm
-
-    setup_logging(args)
-    import platform
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    main_tasks, sens_tasks = plan_tasks(args)
-    tasks = main_tasks + sens_tasks
-    total = sum(len(t.seeds) for t in tasks)
-    where = f"Ray at {args.cluster}" if args.cluster else f"{args.workers} local worker(s)"
-    print(f"icoil bench: {len(tasks)} tasks, {total} episodes on {where}; results in {out}")
-    bar = tqdm(total=total, unit="episode", file=sys.stderr, mininterval=1.0)
-    failures = []
-
-    def progress(r: ChunkResult) -> None:
-        bar.update(len(r.task["seeds"]))
-        ok = sum(x["outcome"] == "success" for x in r.records)
-        bar.set_postfix_str(f"{r.task['method']}/{r.task['level']}: {ok}/{len(r.records)}")
-        if r.error:
-            failures.append(r.error)
-
-    t0 = time.perf_counter()
-    results = execute(tasks, args.workers, args.cluster, progress)
-    bar.close()
-    meta = {"boxes": args.boxes, "seed": args.seed, "wall_s": time.perf_counter() - t0,
-            "machine": f"{platform.machine()}, {os.cpu_count()} cpus, Python {platform.python_version()}",
-            "cluster": args.cluster, "workers": args.workers}
-    res = aggregate(results)
-    sensitivity = plot_sensitivity(results, out / "sensitivity.png") if sens_tasks else {}
-    (out / "results.json").write_text(json.dumps(res, indent=2))
-    (out / "sensitivity.json").write_text(json.dumps(sensitivity, indent=2))
-    (out / "meta.json").write_text(json.dumps(meta, indent=2))
-    with open(out / "episodes.jsonl", "w") as f:   # every episode's twin record, to dig into failures
-        for r in results:
-            for rec in r.records:
-                f.write(json.dumps({"method": r.task["method"], "task_level": r.task["level"], **rec}) + "\n")
-    (out / "table.md").write_text(table_md(res, meta))
-    print(table_md(res, meta))
-    for e in failures:
-        print(f"task error: {e.splitlines()[0]}", file=sys.stderr)
-    print(f"wrote table.md, results.json, episodes.jsonl, sensitivity.png in {out} ({meta['wall_s']:.0f} s)")
-    return 1 if failures else 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 
 from vehicle_bridge import hil
-from vehicle_bridge.cli import scaled_bridge_config, scaled_ecu_config
+from vehicle_bridge.cli import hil_main, scaled_bridge_config, scaled_ecu_config
 from vehicle_bridge.errors import ConfigError
 
 
@@ -39,7 +39,7 @@ def test_timeout_scale_multiplies_every_timeout_and_refuses_below_one():
 def test_hil_without_a_set_up_says_so(tmp_path, capsys):
     if hil.vcan_on_host():
         pytest.skip("this kernel has vcan: the VM path is not needed")
-    rc = hil.main(["--where", "vm", "--cache", str(tmp_path / "empty"), "--logs", str(tmp_path / "logs")])
+    rc = hil_main(["--where", "vm", "--cache", str(tmp_path / "empty"), "--logs", str(tmp_path / "logs")])
     assert rc == 2 and "setup" in capsys.readouterr().err
 
 
