@@ -56,6 +56,10 @@ class PlannerConfig:
     static_speed_mps: float = 0.05
     stray_m: float = 0.25
     stray_yaw_rad: float = 0.6
+    # a start overlapping a box (a perception error: the car is not touching it; the MPC holds
+    # such a pair to no deeper than now): the path must lead out, its clearance growing from
+    # the start's overlap to the usual clearance over this distance from the start position
+    overlap_escape_m: float = 0.3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,7 +103,9 @@ def _static_rows(boxes, cfg: PlannerConfig) -> np.ndarray:
                           if b.speed_mps <= cfg.static_speed_mps and b.kind not in DYNAMIC_KINDS])
 
 
-def _free(fp, rows, lot, cfg, x, y, yaw, clearance_m: float | None = None) -> np.ndarray:
+def _free(fp, rows, lot, cfg, x, y, yaw, clearance_m=None) -> np.ndarray:
+    """Per pose: inside the walls by the margin and ``clearance_m`` (a number, or one per pose)
+    from every box."""
     ok = wall_clearance(fp, x, y, yaw, lot) >= cfg.wall_margin_m
     if len(rows):
         ok &= footprint_clearance(fp, x, y, yaw, rows) >= (cfg.clearance_m if clearance_m is None else clearance_m)
@@ -141,10 +147,31 @@ def plan_path(start: Pose2D, goal: Pose2D, boxes, lot: LotBounds,
     # a start already closer than the clearance to a box (a pedestrian planned around where it
     # stands) would admit no first step; then the path may keep that distance, never less
     clear = cfg.clearance_m
+    inside = None     # the clearance allowed near an overlapping start
     if len(rows):
         c0 = float(np.min(footprint_clearance(fp, np.array([start.x]), np.array([start.y]),
                                               np.array([start.yaw]), rows)))
         clear = min(clear, max(0.0, c0 - 0.005))
+        if c0 < 0.0:
+            inside = c0 - 0.002
+
+    # from an overlapping start, lead out the way a straight step gains clearance: the MPC
+    # cannot steer first and then drive (it fails to converge there), so a path that needs the
+    # wheels turned before it gains clearance would only hold the car in place
+    first_dirs = (1, -1)
+    if inside is not None:
+        step = np.array([cfg.sample_m, -cfg.sample_m])
+        cs = footprint_clearance(fp, start.x + step * math.cos(start.yaw), start.y + step * math.sin(start.yaw),
+                                 np.full(2, start.yaw), rows)
+        first_dirs = (1,) if cs[0] > cs[1] else (-1,)
+
+    def need(xs, ys):
+        """The clearance each sample must keep: ``clear``; near an overlapping start, a ramp
+        from its overlap (``inside``) up to ``clear`` at ``overlap_escape_m``."""
+        if inside is None:
+            return clear
+        d = np.hypot(xs - start.x, ys - start.y)
+        return np.minimum(clear, inside + (clear - inside) * d / cfg.overlap_escape_m)
     n_sub = max(1, int(round(cfg.step_m / cfg.sample_m)))
     kappas = (1.0 / cfg.turn_radius_m, 0.0, -1.0 / cfg.turn_radius_m)
     yaw_res = 2 * math.pi / cfg.yaw_bins
@@ -173,8 +200,10 @@ def plan_path(start: Pose2D, goal: Pose2D, boxes, lot: LotBounds,
         closed.add(k)
         expansions += 1
         shot = _rs_shot((x, y, yaw), goal, cfg)
+        if shot is not None and idx == 0 and len(shot[0]) > 1 and int(shot[0][1, 3]) not in first_dirs:
+            shot = None
         if shot is not None and np.all(_free(fp, rows, lot, cfg, shot[0][:, 0], shot[0][:, 1],
-                                             shot[0][:, 2], clear)):
+                                             shot[0][:, 2], need(shot[0][:, 0], shot[0][:, 1]))):
             chain = [shot[0]]
             while idx >= 0:
                 chain.append(nodes[idx][6])
@@ -185,14 +214,14 @@ def plan_path(start: Pose2D, goal: Pose2D, boxes, lot: LotBounds,
                       1e3 * path.plan_time_s, expansions)
             return path
         cand = []
-        for direction in (1, -1):
+        for direction in (first_dirs if idx == 0 else (1, -1)):
             for kappa in kappas:
                 xs, ys, ths = _arc(x, y, yaw, direction, kappa, cfg.step_m, n_sub)
                 cand.append((direction, kappa, xs, ys, ths))
         xs = np.concatenate([c[2] for c in cand])
         ys = np.concatenate([c[3] for c in cand])
         ths = np.concatenate([c[4] for c in cand])
-        ok = _free(fp, rows, lot, cfg, xs, ys, ths, clear).reshape(len(cand), n_sub).all(axis=1)
+        ok = _free(fp, rows, lot, cfg, xs, ys, ths, need(xs, ys)).reshape(len(cand), n_sub).all(axis=1)
         for (direction, kappa, xs_, ys_, ths_), good in zip(cand, ok):
             if not good:
                 continue

@@ -46,3 +46,20 @@ def test_parks_with_a_walking_pedestrian_without_collision():
     plant, st, worst, goal = run((-1.8, 0.9, 0.0), boxes_at)
     assert worst > 0.0
     assert st.phase == "parked"
+
+
+def test_parks_from_a_start_whose_neighbour_box_reaches_into_the_car():
+    """Bench easy seed 1000 (recorded): stopped beside the goal's left neighbour, whose perceived
+    box (12 cm off the truth) reaches 4.9 cm into the car's front. Before, the MPC refused every
+    frame (infeasible_start) or the planner found no path from inside the box, and the car stood
+    until the timeout; now the path leads out (backing up, the way a straight step gains
+    clearance) and the car parks, never deeper into that box than at the start."""
+    nb = Box(x=-0.334, y=-0.366, yaw=math.radians(89.0), length_m=0.46, width_m=0.29)
+    boxes = [nb, parked_car(6, 2)]
+    start = (-0.381, 0.182, math.radians(-41.1))
+    c0 = float(footprint_clearance(FP, start[0], start[1], start[2], boxes_to_rows([nb])))
+    assert -0.05 < c0 < -0.04
+    plant, st, worst, goal = run(start, lambda t: boxes)
+    assert st.phase == "parked", st
+    assert worst >= c0 - 0.003
+    assert math.hypot(plant.x - goal.x, plant.y - goal.y) < 0.05
