@@ -28,6 +28,7 @@ import numpy as np
 
 from .detector import Detection
 from .errors import ConfigError
+from .metrics import oriented_iou
 
 __all__ = ["TrackerConfig", "Track", "Tracker"]
 
@@ -59,6 +60,25 @@ class TrackerConfig:
     sigma_t1_m: float = 0.005
     ego_centre_x_m: float = 0.18  # base_link x of the footprint centre (range origin)
     yaw_bins: int = 36  # heading histogram over [0, pi)
+    # An established static track (this many fused detections) is a parked car whose pose many
+    # views agree on. Close to the car the detector can fit one box across a car's end and the
+    # gap beside it, or a partial view 30 deg off (bench easy 1007, hard 1000: the car stopped
+    # 1-2 cm from a box 5-9 cm off the truth and never moved again). A detection that
+    # disagrees with such a track (centre beyond static_gate_m or heading beyond
+    # static_yaw_gate_rad) while the track's evidence outweighs it static_evidence_ratio times
+    # (its weight sum against the detection's 1 / sigma^2), and that overlaps the track's box
+    # (oriented IoU >= static_absorb_iou), is taken for a bad view of it: neither fused nor a
+    # new track. A track built from far views (little weight) is still corrected by near ones.
+    # (A rival pose built from disagreeing views that agree with each other, replacing the
+    # track once it outweighed it, was tried: it re-initialised good tracks onto the detector's
+    # persistent close-range misfits. docs/perception.md.)
+    static_confirm_hits: int = 10
+    static_gate_m: float = 0.10
+    static_yaw_gate_rad: float = 0.35  # 20 deg
+    static_evidence_ratio: float = 3.0
+    static_absorb_iou: float = 0.05
+    static_absorb_range_m: float = 0.9  # only close views (from the footprint centre) are absorbed
+    static_max_coast_frames: int = 100
 
     def __post_init__(self) -> None:
         if self.gate_m <= 0 or self.measurement_noise_m <= 0 or self.accel_noise_mps2 < 0 or self.max_coast_frames < 0:
@@ -104,6 +124,7 @@ class _State:
     wxy: np.ndarray = field(default_factory=lambda: np.zeros(2))  # static: sum of R^-1 z
     yaw_hist: np.ndarray | None = None  # static: complex per bin, sum of w e^{2 i yaw}
     view: tuple[float, float, float] | None = None  # static: ego pose (odom x, y, yaw) at the last fusion
+    absorbed: int = 0  # detections taken for bad views of this track
 
 
 class Tracker:
@@ -141,11 +162,21 @@ class Tracker:
         if dt > 0:
             self._predict(dt)
         pairs = []
+        disagree: dict[int, list[tuple[float, int]]] = {}  # detection -> (IoU, established track)
         for ti, t in enumerate(self._tracks):
             for di, d in enumerate(detections):
                 if d.class_id != t.class_id:
                     continue
                 dist = math.hypot(d.x_m - t.x[0], d.y_m - t.x[1])
+                if (self._established(t) and not d.held and dist <= cfg.gate_m + t.length_m
+                        and not (dist <= cfg.static_gate_m
+                                 and abs(self._yaw_diff(t, d.yaw_rad)) <= cfg.static_yaw_gate_rad)
+                        and t.wsum >= cfg.static_evidence_ratio / self._sigma(d) ** 2
+                        and self._range(d) <= cfg.static_absorb_range_m):
+                    iou = oriented_iou(self._box(t), (d.x_m, d.y_m, d.yaw_rad, d.length_m, d.width_m))
+                    if iou >= cfg.static_absorb_iou:
+                        disagree.setdefault(di, []).append((iou, ti))
+                        continue
                 if dist <= cfg.gate_m:
                     pairs.append((dist, ti, di))
         pairs.sort()
@@ -175,10 +206,18 @@ class Tracker:
             t.hits += 1
             t.misses = 0
             t.stamp_ns = now_ns
+        for di, cands in disagree.items():
+            if di in used_d:
+                continue
+            used_d.add(di)  # a bad view of an established track: no new track
+            _, ti = max(cands)
+            self._absorb(self._tracks[ti], ti in used_t)
+            used_t.add(ti)
         for ti, t in enumerate(self._tracks):
             if ti not in used_t:
                 t.misses += 1
-        self._tracks = [t for t in self._tracks if t.misses <= cfg.max_coast_frames]
+        self._tracks = [t for t in self._tracks if t.misses <= (
+            cfg.static_max_coast_frames if self._established(t) else cfg.max_coast_frames)]
         for di, d in enumerate(detections):
             if di in used_d:
                 continue
@@ -196,6 +235,31 @@ class Tracker:
             self._tracks.append(t)
             self._next_id += 1
         return self.tracks()
+
+    def _established(self, t: _State) -> bool:
+        return t.static and t.hits >= self.config.static_confirm_hits
+
+    @staticmethod
+    def _yaw_diff(t: _State, yaw: float) -> float:
+        """Heading difference (rad, mod pi) of ``yaw`` from track ``t``'s."""
+        return math.remainder(yaw - 0.5 * math.atan2(t.yaw2.imag, t.yaw2.real), math.pi)
+
+    @staticmethod
+    def _box(t: _State) -> tuple[float, float, float, float, float]:
+        return (float(t.x[0]), float(t.x[1]), 0.5 * math.atan2(t.yaw2.imag, t.yaw2.real), t.length_m, t.width_m)
+
+    @staticmethod
+    def _absorb(t: _State, matched: bool) -> None:
+        """A detection that disagrees with established track ``t`` but overlaps it: a bad view
+        of it, not fused (and no new track). The track was seen."""
+        t.absorbed += 1
+        if not matched:
+            t.misses = 0
+            t.hits += 1
+
+    def _range(self, d: Detection) -> float:
+        """A detection's distance (m) from the ego footprint centre."""
+        return math.hypot(d.base_x_m - self.config.ego_centre_x_m, d.base_y_m)
 
     def _sigma(self, d: Detection) -> float:
         """Measurement sigma (m) of a detection from its range to the ego footprint centre."""

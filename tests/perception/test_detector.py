@@ -291,6 +291,56 @@ def test_a_standing_cars_repeated_biased_view_does_not_walk_a_static_track(step_
         assert math.hypot(out[0].x_m - 1.0, out[0].y_m - 0.5) < 0.02
 
 
+def _car(x, y, yaw, ego):
+    from icoil.perception.calibration import Pose2D
+    from icoil.perception.detector import Detection
+    bx, by = Pose2D(*ego).to_local(np.array([[x, y]]))[0]
+    return Detection(class_id="parked_car", score=0.9, x_m=x, y_m=y, yaw_rad=yaw, base_x_m=bx, base_y_m=by,
+                     base_yaw_rad=yaw - ego[2], length_m=0.46, width_m=0.29)
+
+
+@pytest.mark.parametrize("established", [True, False])
+def test_bad_close_views_of_an_established_parked_car_neither_move_nor_replace_it(established):
+    """As on bench easy seed 1007 and hard 1000: a parked car at (1, 0.5) seen right from 30
+    poses, then, close to it, a box fitted over it and its neighbour (90 deg off, 24 cm away),
+    no detection for 10 frames, and a partial view 7 cm and 34 deg off. The established track
+    stays where the 30 views put it, and no second box appears; with the rule off
+    (``static_confirm_hits`` out of reach) the track is dragged off or lost and replaced by the
+    bad view."""
+    from icoil.perception.tracker import TrackerConfig
+    cfg = TrackerConfig() if established else TrackerConfig(static_confirm_hits=10**9)
+    tr, k, dt = Tracker(cfg), 0, 50_000_000
+    yaw = math.pi / 2
+    for k in range(30):
+        out = tr.update(k * dt, [_car(1.0, 0.5, yaw, ego=(0.4 + 0.02 * k, 1.2, -0.6))])
+    bad = [[_car(0.78, 0.6, 0.0, ego=(1.0, 1.0, -0.7))]] * 6 + [[]] * 10 + [[_car(1.07, 0.52, yaw - 0.6,
+                                                                               ego=(1.0, 1.0, -0.7))]] * 2
+    worst = 0.0
+    for j, dets in enumerate(bad):
+        out = tr.update((k + 1 + j) * dt, dets)
+        near = [t for t in out if math.hypot(t.x_m - 1.0, t.y_m - 0.5) < 0.35]
+        worst = max([worst] + [math.hypot(t.x_m - 1.0, t.y_m - 0.5) + abs(math.remainder(t.yaw_rad - yaw, math.pi))
+                               for t in near] + ([1.0] if len(near) != 1 else []))
+    if not established:
+        assert worst > 0.05  # the old rule: dragged off, lost, or a second box
+        return
+    assert worst < 1e-6, worst
+    assert len(out) == 1  # no second box over the neighbour
+
+
+def test_near_views_still_correct_a_parked_car_track_built_from_far_views():
+    """The detector gets far parked cars' heading wrong (80-90 deg at 2 m): 20 views from 2 m
+    give the track the wrong heading, but they weigh little against a view from 0.5 m
+    (TrackerConfig.static_evidence_ratio): the near views are fused and the heading comes right."""
+    tr, dt = Tracker(), 50_000_000
+    for k in range(20):
+        out = tr.update(k * dt, [_car(1.0, 0.5, 0.0, ego=(-1.0 - 0.05 * k, 0.5, 0.0))])
+    assert out[0].hits == 20 and abs(math.remainder(out[0].yaw_rad, math.pi)) < 0.01
+    for m in range(10):
+        out = tr.update((20 + m) * dt, [_car(1.0, 0.5, math.pi / 2, ego=(0.3 - 0.05 * m, 0.5, 0.0))])
+    assert len(out) == 1 and abs(math.remainder(out[0].yaw_rad - math.pi / 2, math.pi)) < 0.01
+
+
 def test_a_one_frame_blob_does_not_coast_but_a_confirmed_track_does():
     """Hard-level noise: a detection seen once is reported that frame only; a track with
     ``coast_min_hits`` detections keeps being reported (coasting) when missed."""
