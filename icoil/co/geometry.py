@@ -17,7 +17,10 @@ import numpy as np
 from icoil.co.errors import InvalidBoxError, InvalidPoseError, ConfigError
 
 __all__ = ["Pose2D", "Box", "LotBounds", "Footprint", "box_distance", "footprint_clearance",
-           "wall_clearance", "boxes_to_rows"]
+           "wall_clearance", "boxes_to_rows", "DYNAMIC_KINDS"]
+
+#: Box kinds that move on their own, even while one stands still (a waiting pedestrian).
+DYNAMIC_KINDS = frozenset({"pedestrian", "cyclist", "vehicle_moving"})
 
 
 def _finite(*values: float) -> bool:

@@ -35,7 +35,7 @@ import numpy as np
 
 from icoil.co.deadline import DeadlineRunner
 from icoil.co.errors import SolveTimeoutError
-from icoil.co.geometry import (Footprint, LotBounds, box_distance, boxes_to_rows,
+from icoil.co.geometry import (DYNAMIC_KINDS, Footprint, LotBounds, box_distance, boxes_to_rows,
                                moving_footprint_clearance, wall_clearance)
 
 __all__ = ["MPCConfig", "MPCResult", "MPC", "NX", "NU"]
@@ -79,6 +79,10 @@ class MPCConfig:
     # car): the pair is held to "no deeper than now", so the car may back away from it. Deeper
     # overlaps, or any with a wall, are refused ("infeasible_start": brake).
     max_start_overlap_m: float = 0.05
+    # the fallback solver runs only when the first one failed within this (s): one that spent a
+    # control period failing has answered (brake now, not after another 100-200 ms of IPOPT)
+    fallback_within_s: float = 0.03
+    static_speed_mps: float = 0.05   # boxes faster than this are moving (as the planner's)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -241,8 +245,12 @@ class MPC:
 
     def select_obstacles(self, state: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """Rows of the boxes within ``reach_m`` of the car over the horizon, nearest first."""
+        return rows[self._select(state, rows)]
+
+    def _select(self, state: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """Indices of :meth:`select_obstacles`' rows."""
         if len(rows) == 0:
-            return rows
+            return np.zeros(0, int)
         T = self.cfg.horizon * self.cfg.dt_s
         d_now = box_distance(state[0], state[1], rows)
         moved = rows.copy()
@@ -252,7 +260,7 @@ class MPC:
         keep = keep[d[keep] <= self.cfg.reach_m + self.fp.LENGTH_M]
         if len(rows) > len(keep):
             log.debug("MPC ignores %d far obstacles", len(rows) - len(keep))
-        return rows[keep]
+        return keep
 
     def _guess(self, state: np.ndarray, ref: np.ndarray, H: int) -> np.ndarray:
         if self._warm is not None:
@@ -277,8 +285,15 @@ class MPC:
         cfg, H = self.cfg, self.cfg.horizon
         t0 = time.perf_counter()
         state = np.asarray(state, float)
-        rows = boxes if isinstance(boxes, np.ndarray) else boxes_to_rows(list(boxes))
-        rows = self.select_obstacles(state, rows)
+        if isinstance(boxes, np.ndarray):
+            rows = boxes
+            dynamic = np.hypot(rows[:, 6], rows[:, 7]) > cfg.static_speed_mps if len(rows) else np.zeros(0, bool)
+        else:
+            boxes = list(boxes)
+            rows = boxes_to_rows(boxes)
+            dynamic = np.array([b.kind in DYNAMIC_KINDS or b.speed_mps > cfg.static_speed_mps for b in boxes], bool)
+        keep = self._select(state, rows)
+        rows, dynamic = rows[keep], dynamic[keep]
         empty = (np.zeros((H + 1, NX)), np.zeros((H, NU)))
         if not np.all(np.isfinite(state)) or not np.all(np.isfinite(ref)):
             return MPCResult(False, "invalid_input", *empty, time.perf_counter() - t0, "none", len(rows))
@@ -289,11 +304,22 @@ class MPC:
             self.reset()
             return MPCResult(False, "infeasible_start", *empty, time.perf_counter() - t0, "none",
                              len(rows))
+        if np.any(dynamic) and self._clearance(state[None, :], rows[dynamic], wide, 0) < -cfg.constraint_tol_m:
+            # a pedestrian already inside d_safe: holding it to "no closer than now" on covering
+            # circles does not keep the rectangle's corner off it (bench normal 1004: the car
+            # crept on into a pedestrian that had stopped 2 cm off it, its velocity still
+            # estimated as leaving). Brake now, without spending a solve; stand until it is out.
+            self.reset()
+            return MPCResult(False, "pedestrian_within_d_safe", *empty, time.perf_counter() - t0, "none",
+                             len(rows))
         order = [n for n in self._solver_order(solver) if n not in self.benched]
         if not order:
             return MPCResult(False, "no_solver", *empty, time.perf_counter() - t0, "none", len(rows))
         res = None
         for name in order:
+            if res is not None and time.perf_counter() - t0 > cfg.fallback_within_s:
+                log.debug("MPC: no fallback after %.0f ms of %s", 1e3 * (time.perf_counter() - t0), res.solver)
+                break
             res = self._solve_with(name, state, ref, rows, lot, direction, t0)
             if res.ok:
                 self._warm = np.column_stack([res.states, np.vstack([res.inputs, [0.0, 0.0]])])

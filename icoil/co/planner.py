@@ -24,7 +24,7 @@ import numpy as np
 import rsplan
 
 from icoil.co.errors import PlanningError
-from icoil.co.geometry import (Footprint, LotBounds, Pose2D, boxes_to_rows,
+from icoil.co.geometry import (DYNAMIC_KINDS, Footprint, LotBounds, Pose2D, boxes_to_rows,
                                footprint_clearance, wall_clearance)
 
 __all__ = ["PlannerConfig", "PathSegment", "ReferencePath", "plan_path", "needs_replan",
@@ -93,9 +93,8 @@ class ReferencePath:
         return sum(seg.length_m for seg in self.segments)
 
 
-#: Classes that move on their own: the planner leaves them to the MPC even while they stand
-#: still (a pedestrian waiting beside the car must not make the lot unplannable).
-DYNAMIC_KINDS = frozenset({"pedestrian", "cyclist", "vehicle_moving"})
+# DYNAMIC_KINDS (icoil.co.geometry): the planner leaves them to the MPC even while they stand
+# still (a pedestrian waiting beside the car must not make the lot unplannable).
 
 
 def _static_rows(boxes, cfg: PlannerConfig) -> np.ndarray:

@@ -117,6 +117,30 @@ def test_a_box_a_little_into_the_car_at_the_start_lets_it_back_away_never_deeper
     assert mpc.solve(state, back, [deep], LOT, -1).status == "infeasible_start"
 
 
+def test_a_pedestrian_already_inside_d_safe_stops_the_car_even_if_predicted_to_leave(mpc):
+    """Bench normal 1004 (recorded, 9.55 s): a pedestrian that had stopped 2 cm (covering-circle
+    metric) off the car's front, its velocity still estimated 0.09 m/s away. Holding that pair to
+    "no closer than now" let the car creep on, and its rectangle's corner hit the pedestrian. A
+    pedestrian inside d_safe now fails the solve at once (the controller brakes, no solver time
+    spent); a parked car box there is still only held to no closer than now."""
+    state = np.array([0.629, 0.286, 0.776, 0.231, 0.0])
+    ped = Box(x=1.1087, y=0.5123, yaw=0.0, length_m=0.12, width_m=0.12, vx=0.09, vy=-0.01, kind="pedestrian")
+    cars = [Box(x=0.722, y=-0.486, yaw=1.564, length_m=0.46, width_m=0.29, kind="parked_car")]
+    H = CFG.horizon
+    ref = np.zeros((H, 5))
+    k = np.arange(1, H + 1)
+    ref[:, 0] = state[0] + 0.2 * CFG.dt_s * k * math.cos(0.8)
+    ref[:, 1] = state[1] + 0.2 * CFG.dt_s * k * math.sin(0.8)
+    ref[:, 2], ref[:, 3], ref[:, 4] = math.cos(0.8), math.sin(0.8), 0.2
+    mpc.reset()
+    res = mpc.solve(state, ref, [ped] + cars, LOT, 1)
+    assert not res.ok and res.status == "pedestrian_within_d_safe" and res.solver == "none"  # brake now
+    still = Box(x=1.1087, y=0.5123, yaw=0.0, length_m=0.12, width_m=0.12, kind="parked_car")
+    mpc.reset()
+    res = mpc.solve(state, ref, [still] + cars, LOT, 1)
+    assert res.solver == mpc.cfg.solver and res.status != "pedestrian_within_d_safe"  # solved, relaxed
+
+
 def test_controller_brakes_on_infeasible_start_and_bad_input():
     ctl = COController()
     task = ParkingTask(goal=slot_goal(5), lot=LOT)
