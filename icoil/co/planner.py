@@ -56,9 +56,8 @@ class PlannerConfig:
     static_speed_mps: float = 0.05
     stray_m: float = 0.25
     stray_yaw_rad: float = 0.6
-    # a start overlapping a box (a perception error: the car is not touching it; the MPC holds
-    # such a pair to no deeper than now): the path must lead out, its clearance growing from
-    # the start's overlap to the usual clearance over this distance from the start position
+    # from a start closer than clearance_m (or overlapping a box: a perception error), the
+    # clearance the path needs grows from the start's to clearance_m over this path length
     overlap_escape_m: float = 0.3
 
 
@@ -140,37 +139,46 @@ def _rs_shot(pose, goal, cfg):
 
 def plan_path(start: Pose2D, goal: Pose2D, boxes, lot: LotBounds,
               fp: Footprint = Footprint(), cfg: PlannerConfig = PlannerConfig()) -> ReferencePath:
-    """Plan a collision-free forward/reverse path; raises :class:`PlanningError` if none."""
+    """Plan a collision-free forward/reverse path; raises :class:`PlanningError` if none.
+
+    From a start closer than ``clearance_m`` to a box the path must first lead away: the
+    clearance it needs ramps from the start's (an overlap too: a perception error, the car is
+    not touching the box) up to the full clearance over ``overlap_escape_m`` of path, and
+    its first motion goes the way a straight step gains clearance (the MPC does not find "turn
+    the wheels first, then drive" there). When no such path exists (a pedestrian held where it
+    stands beside the car) the old allowance is the fallback: the whole path may keep the
+    start's clearance, never less (never less than 0, with the ramp out of an overlap)."""
     t0 = time.perf_counter()
     rows = _static_rows(boxes, cfg)
-    # a start already closer than the clearance to a box (a pedestrian planned around where it
-    # stands) would admit no first step; then the path may keep that distance, never less
-    clear = cfg.clearance_m
-    inside = None     # the clearance allowed near an overlapping start
+    c0 = math.inf
     if len(rows):
         c0 = float(np.min(footprint_clearance(fp, np.array([start.x]), np.array([start.y]),
                                               np.array([start.yaw]), rows)))
-        clear = min(clear, max(0.0, c0 - 0.005))
-        if c0 < 0.0:
-            inside = c0 - 0.002
+    if c0 >= cfg.clearance_m:
+        return _search(start, goal, rows, lot, fp, cfg, lambda s_m: cfg.clearance_m, (1, -1), t0,
+                       t0 + cfg.max_time_s)
+    step = np.array([cfg.sample_m, -cfg.sample_m])
+    cs = footprint_clearance(fp, start.x + step * math.cos(start.yaw), start.y + step * math.sin(start.yaw),
+                             np.full(2, start.yaw), rows)
+    away = (1,) if cs[0] > cs[1] else (-1,)
 
-    # from an overlapping start, lead out the way a straight step gains clearance: the MPC
-    # cannot steer first and then drive (it fails to converge there), so a path that needs the
-    # wheels turned before it gains clearance would only hold the car in place
-    first_dirs = (1, -1)
-    if inside is not None:
-        step = np.array([cfg.sample_m, -cfg.sample_m])
-        cs = footprint_clearance(fp, start.x + step * math.cos(start.yaw), start.y + step * math.sin(start.yaw),
-                                 np.full(2, start.yaw), rows)
-        first_dirs = (1,) if cs[0] > cs[1] else (-1,)
+    def ramp(to: float):
+        c_start = min(c0 - 0.002, to)
+        return lambda s_m: np.minimum(to, c_start + (to - c_start) * s_m / cfg.overlap_escape_m)
+    try:
+        return _search(start, goal, rows, lot, fp, cfg, ramp(cfg.clearance_m), away, t0,
+                       t0 + 0.5 * cfg.max_time_s)
+    except PlanningError as exc:
+        log.debug("no path leading out of the close start (%s); keeping its clearance", exc)
+    clear = max(0.0, c0 - 0.005)
+    return _search(start, goal, rows, lot, fp, cfg, ramp(clear) if c0 < 0.0 else (lambda s_m: clear),
+                   away if c0 < 0.0 else (1, -1), t0, t0 + cfg.max_time_s)
 
-    def need(xs, ys):
-        """The clearance each sample must keep: ``clear``; near an overlapping start, a ramp
-        from its overlap (``inside``) up to ``clear`` at ``overlap_escape_m``."""
-        if inside is None:
-            return clear
-        d = np.hypot(xs - start.x, ys - start.y)
-        return np.minimum(clear, inside + (clear - inside) * d / cfg.overlap_escape_m)
+
+def _search(start: Pose2D, goal: Pose2D, rows: np.ndarray, lot: LotBounds, fp: Footprint,
+            cfg: PlannerConfig, need, first_dirs: tuple[int, ...], t0: float, deadline: float) -> ReferencePath:
+    """Hybrid A* with Reeds-Shepp shots; ``need(s_m)`` is the clearance a sample must keep at
+    path length ``s_m`` from the start, ``first_dirs`` the directions allowed out of it."""
     n_sub = max(1, int(round(cfg.step_m / cfg.sample_m)))
     kappas = (1.0 / cfg.turn_radius_m, 0.0, -1.0 / cfg.turn_radius_m)
     yaw_res = 2 * math.pi / cfg.yaw_bins
@@ -184,15 +192,14 @@ def plan_path(start: Pose2D, goal: Pose2D, boxes, lot: LotBounds,
         return cfg.heuristic_weight * max(math.hypot(goal.x - x, goal.y - y),
                                           dyaw * cfg.turn_radius_m)
 
-    # node: (x, y, yaw, direction, g, parent index, samples (n,4))
-    nodes = [(start.x, start.y, start.yaw, 0, 0.0, -1, np.zeros((0, 4)))]
+    # node: (x, y, yaw, direction, g, parent index, samples (n,4), path length from the start)
+    nodes = [(start.x, start.y, start.yaw, 0, 0.0, -1, np.zeros((0, 4)), 0.0)]
     heap = [(h(start.x, start.y, start.yaw), 0)]
     closed: set = set()
     expansions = 0
-    deadline = t0 + cfg.max_time_s
     while heap and expansions < cfg.max_expansions and (expansions % 50 or time.perf_counter() < deadline):
         _, idx = heapq.heappop(heap)
-        x, y, yaw, d0, g, _, _ = nodes[idx]
+        x, y, yaw, d0, g, _, _, s0 = nodes[idx]
         k = key(x, y, yaw)
         if k in closed:
             continue
@@ -202,7 +209,7 @@ def plan_path(start: Pose2D, goal: Pose2D, boxes, lot: LotBounds,
         if shot is not None and idx == 0 and len(shot[0]) > 1 and int(shot[0][1, 3]) not in first_dirs:
             shot = None
         if shot is not None and np.all(_free(fp, rows, lot, cfg, shot[0][:, 0], shot[0][:, 1],
-                                             shot[0][:, 2], need(shot[0][:, 0], shot[0][:, 1]))):
+                                             shot[0][:, 2], need(s0 + cfg.sample_m * np.arange(len(shot[0]))))):
             chain = [shot[0]]
             while idx >= 0:
                 chain.append(nodes[idx][6])
@@ -220,7 +227,8 @@ def plan_path(start: Pose2D, goal: Pose2D, boxes, lot: LotBounds,
         xs = np.concatenate([c[2] for c in cand])
         ys = np.concatenate([c[3] for c in cand])
         ths = np.concatenate([c[4] for c in cand])
-        ok = _free(fp, rows, lot, cfg, xs, ys, ths, need(xs, ys)).reshape(len(cand), n_sub).all(axis=1)
+        s_sub = s0 + cfg.step_m * np.arange(1, n_sub + 1) / n_sub
+        ok = _free(fp, rows, lot, cfg, xs, ys, ths, need(np.tile(s_sub, len(cand)))).reshape(len(cand), n_sub).all(axis=1)
         for (direction, kappa, xs_, ys_, ths_), good in zip(cand, ok):
             if not good:
                 continue
@@ -231,7 +239,7 @@ def plan_path(start: Pose2D, goal: Pose2D, boxes, lot: LotBounds,
             cost += cfg.steer_cost_m * (kappa != 0.0)
             cost += cfg.switch_cost_m * (d0 != 0 and direction != d0)
             samples = np.column_stack([xs_, ys_, ths_, np.full(n_sub, direction)])
-            nodes.append((nx, ny, nth, direction, g + cost, idx, samples))
+            nodes.append((nx, ny, nth, direction, g + cost, idx, samples, s0 + cfg.step_m))
             heapq.heappush(heap, (g + cost + h(nx, ny, nth), len(nodes) - 1))
     raise PlanningError(f"no path from {start} to {goal} after {expansions} expansions "
                         f"({1e3 * (time.perf_counter() - t0):.0f} ms)")

@@ -63,3 +63,20 @@ def test_parks_from_a_start_whose_neighbour_box_reaches_into_the_car():
     assert st.phase == "parked", st
     assert worst >= c0 - 0.003
     assert math.hypot(plant.x - goal.x, plant.y - goal.y) < 0.05
+
+
+def test_parks_from_a_start_4_cm_off_the_goals_neighbour():
+    """Bench hard seed 1000 (recorded), its neighbour's box now right: stopped 4 cm off the
+    goal's left neighbour (under the 8 cm clearance). The path used to keep that 4 cm the whole
+    way and hug the car's corner; the MPC, holding d_safe on the other circles, could not follow
+    and the car stood for 55 s. Now the path first leads away (its clearance ramps up to 8 cm
+    over 0.3 m of path) and the car parks."""
+    nb = Box(x=-0.239, y=-0.486, yaw=-1.570, length_m=0.46, width_m=0.29)
+    boxes = [nb, Box(x=0.738, y=-0.494, yaw=-1.553, length_m=0.46, width_m=0.29),
+             Box(x=-0.746, y=-0.479, yaw=1.570, length_m=0.46, width_m=0.29)]
+    start = (-0.355, 0.147, -0.642)
+    c0 = float(footprint_clearance(FP, start[0], start[1], start[2], boxes_to_rows([nb])))
+    assert 0.02 < c0 < 0.05
+    plant, st, worst, goal = run(start, lambda t: boxes)
+    assert st.phase == "parked", st
+    assert worst > 0.0
