@@ -216,8 +216,9 @@ class Tracker:
         for ti, t in enumerate(self._tracks):
             if ti not in used_t:
                 t.misses += 1
-        self._tracks = [t for t in self._tracks if t.misses <= (
-            cfg.static_max_coast_frames if self._established(t) else cfg.max_coast_frames)]
+        seen = [t for t in self._tracks if t.misses == 0]
+        self._tracks = [t for t in self._tracks if t.misses <= cfg.max_coast_frames or (
+            t.misses <= cfg.static_max_coast_frames and self._established(t) and not self._duplicate(t, seen))]
         for di, d in enumerate(detections):
             if di in used_d:
                 continue
@@ -238,6 +239,14 @@ class Tracker:
 
     def _established(self, t: _State) -> bool:
         return t.static and t.hits >= self.config.static_confirm_hits
+
+    def _duplicate(self, t: _State, seen: list[_State]) -> bool:
+        """Whether a track detected this frame overlaps ``t``: then ``t`` is a stale copy of an
+        object still in view (hard seed 1009: one 8 cm off a car tracked anew coasted on and was
+        dragged onto a phantom), not a parked car out of view, and gets no long coast."""
+        box = self._box(t)
+        return any(o is not t and o.class_id == t.class_id
+                   and oriented_iou(box, self._box(o)) >= self.config.static_absorb_iou for o in seen)
 
     @staticmethod
     def _yaw_diff(t: _State, yaw: float) -> float:

@@ -328,6 +328,26 @@ def test_bad_close_views_of_an_established_parked_car_neither_move_nor_replace_i
     assert len(out) == 1  # no second box over the neighbour
 
 
+def test_an_unseen_parked_car_coasts_long_but_a_stale_copy_beside_a_seen_one_does_not():
+    """An established parked-car track that goes unseen keeps being reported (a car in the
+    blind zone beside ours); one that another track, detected now, overlaps is a stale copy of
+    that object (hard seed 1009: 8 cm off, it coasted on and was dragged onto a phantom in the
+    goal slot) and is dropped after the usual 5 frames."""
+    dt = 50_000_000
+    for rival in (False, True):
+        tr = Tracker()
+        for k in range(30):
+            tr.update(k * dt, [_car(1.0, 0.5, 0.0, ego=(1.0, 1.5 + 0.02 * k, -math.pi / 2))])
+        for m in range(50):
+            dets = [_car(1.3, 0.5, 0.0, ego=(1.3, 1.8, -math.pi / 2))] if rival else []  # seen from 1.1 m
+            out = tr.update((30 + m) * dt, dets)
+        old = [t for t in out if t.track_id == 1]
+        if rival:
+            assert old == [] and len(out) == 1      # the copy went; the car seen now stays
+        else:
+            assert len(old) == 1 and old[0].misses == 50 and (old[0].x_m, old[0].y_m) == pytest.approx((1.0, 0.5))
+
+
 def test_near_views_still_correct_a_parked_car_track_built_from_far_views():
     """The detector gets far parked cars' heading wrong (80-90 deg at 2 m): 20 views from 2 m
     give the track the wrong heading, but they weigh little against a view from 0.5 m
