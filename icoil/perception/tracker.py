@@ -13,7 +13,11 @@ resolution); its bearing much less, sigma_t = sigma_t0 + sigma_t1 * range.
   other's depth. The heading (mod pi) is the best-supported orientation: a weighted histogram
   of the detections' headings (5 deg bins, weights 1 / sigma_r^2), its mode refined by the
   circular mean of the neighbouring bins. Velocity is reported 0. Detections marked ``held``
-  (the detector re-used this track's pose) keep the track alive without being fused.
+  (the detector re-used this track's pose) keep the track alive without being fused. An
+  *established* static track (``static_confirm_hits`` fused detections) fuses a close detection
+  only when it agrees with it; a disagreeing close one that overlaps it is absorbed (a misfit of
+  that car: neither fused nor a new track), and it coasts ``static_max_coast_frames`` unseen
+  unless a track seen now overlaps it (TrackerConfig comments, docs/perception.md).
 ``predict(now_ns)`` gives the tracks moved to a frame's stamp (the detector's hints).
 Pure core: ``update(now_ns, detections)`` with the frame's stamp; no clocks of its own."""
 
@@ -67,8 +71,10 @@ class TrackerConfig:
     # disagrees with such a track (centre beyond static_gate_m or heading beyond
     # static_yaw_gate_rad) while the track's evidence outweighs it static_evidence_ratio times
     # (its weight sum against the detection's 1 / sigma^2), and that overlaps the track's box
-    # (oriented IoU >= static_absorb_iou), is taken for a bad view of it: neither fused nor a
-    # new track. A track built from far views (little weight) is still corrected by near ones.
+    # (oriented IoU >= static_absorb_iou), and that was seen from within static_absorb_range_m
+    # (where those misfits happen; farther views fuse as before), is taken for a bad view of
+    # it: neither fused nor a new track. A track built from far views (little weight) is still
+    # corrected by near ones.
     # (A rival pose built from disagreeing views that agree with each other, replacing the
     # track once it outweighed it, was tried: it re-initialised good tracks onto the detector's
     # persistent close-range misfits. docs/perception.md.)
