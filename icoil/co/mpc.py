@@ -342,7 +342,7 @@ class MPC:
         lbx[:, 6], ubx[:, 6] = -cfg.max_steer_rate_rps, cfg.max_steer_rate_rps
         lbx, ubx = lbx.ravel()[: prob.n_w], ubx.ravel()[: prob.n_w]
         kinds = prob.kinds
-        m = cfg.wall_margin_m
+        m = self._wall_margin(state, lot)
         lbg = np.where(kinds == "eq", 0.0, np.where(kinds == "obs", prob.rad2,
                        np.where(kinds == "wx", lot.x_min + m, lot.y_min + m)))
         ubg = np.where(kinds == "eq", 0.0, np.where(kinds == "obs", np.inf,
@@ -410,11 +410,18 @@ class MPC:
             wide = LotBounds(x_min=-1e6, x_max=1e6, y_min=-1e6, y_max=1e6)
             d_eff = min(d_eff, self._clearance(state[None, :], rows, wide, 0, d_safe_m=0.0))
         if ok and self._clearance(states[1:], rows, lot, 1, d_safe_m=d_eff,
-                                  wall_margin_m=cfg.wall_margin_m) < -cfg.constraint_tol_m:
+                                  wall_margin_m=self._wall_margin(state, lot)) < -cfg.constraint_tol_m:
             ok, status = False, "constraint_violation"
         return MPCResult(ok, status if not ok else "ok", states, inputs,
                          time.perf_counter() - t0, name, len(rows),
                          int(stats.get("iter_count", 0)))
+
+    def _wall_margin(self, state, lot: LotBounds) -> float:
+        """``wall_margin_m``, or less for a start already closer to a wall (odometry noise put a
+        corner 3 mm off the wall on bench hard 1017, and every solve failed): no closer than now."""
+        c = float(np.min(wall_clearance(self.fp, np.array([state[0]]), np.array([state[1]]),
+                                        np.array([state[2]]), lot)))
+        return min(self.cfg.wall_margin_m, max(c - 1e-3, 0.0))
 
     def _clearance(self, states: np.ndarray, rows: np.ndarray, lot: LotBounds, k0: int,
                    d_safe_m: float | None = None, wall_margin_m: float | None = None) -> float:

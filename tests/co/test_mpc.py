@@ -141,6 +141,26 @@ def test_a_pedestrian_already_inside_d_safe_stops_the_car_even_if_predicted_to_l
     assert res.solver == mpc.cfg.solver and res.status != "pedestrian_within_d_safe"  # solved, relaxed
 
 
+def test_a_start_closer_to_a_wall_than_the_margin_may_still_move_away(mpc):
+    """Bench hard 1017 (recorded): odometry noise left a front corner 3 mm off the lot's top
+    wall, inside the MPC's 1 cm wall margin, and every solve failed for 40 s. The margin for such
+    a start is what it has (no closer than now), so the car backs away."""
+    state = np.array([-0.342, 1.388, 0.883, 0.0, 0.0])
+    c = float(wall_clearance(FP, state[:1], state[1:2], state[2:3], LOT).min())
+    assert 0.0 < c < CFG.wall_margin_m
+    H = CFG.horizon
+    ref = np.zeros((H, 5))
+    k = np.arange(1, H + 1)
+    ref[:, 0] = state[0] - 0.15 * CFG.dt_s * k * math.cos(state[2])
+    ref[:, 1] = state[1] - 0.15 * CFG.dt_s * k * math.sin(state[2])
+    ref[:, 2], ref[:, 3], ref[:, 4] = math.cos(state[2]), math.sin(state[2]), -0.15
+    mpc.reset()
+    res = mpc.solve(state, ref, [], LOT, -1)
+    assert res.ok, res.status
+    w = wall_clearance(FP, res.states[1:, 0], res.states[1:, 1], res.states[1:, 2], LOT)
+    assert w.min() >= c - 0.002 and w[-1] > CFG.wall_margin_m and res.states[-1, 3] < -0.05
+
+
 def test_controller_brakes_on_infeasible_start_and_bad_input():
     ctl = COController()
     task = ParkingTask(goal=slot_goal(5), lot=LOT)
