@@ -42,6 +42,10 @@ class COConfig:
     tracking: TrackingConfig = TrackingConfig()
     lowlevel: LowLevelConfig = LowLevelConfig()
     cusp_tol_m: float = 0.05           # switch segment within this of the cusp, when stopped
+    # ... and only this close to the segment's end: "within cusp_tol_m" is measured along the
+    # end's tangent, and a start 2 m away on the line across it passed (bench hard 1019: the car
+    # switched to the last, reverse segment at the start and stood for 60 s, in every campaign)
+    cusp_near_m: float = 0.25
     stopped_mps: float = 0.03
     goal_tol_m: float = 0.03
     goal_yaw_tol_rad: float = 0.08
@@ -158,7 +162,9 @@ class COController:
 
         seg = self.path.segments[self.segment]
         last = self.segment == len(self.path.segments) - 1
-        if (not last and remaining_m(seg, x, y) < cfg.cusp_tol_m and abs(v) < cfg.stopped_mps):
+        end = seg.xy_yaw[-1]
+        if (not last and remaining_m(seg, x, y) < cfg.cusp_tol_m and abs(v) < cfg.stopped_mps
+                and math.hypot(end[0] - x, end[1] - y) < cfg.cusp_near_m):
             self.segment += 1
             self._idx = 0
             self.mpc.reset()

@@ -208,3 +208,31 @@ def test_a_solve_past_its_wall_time_bound_is_abandoned_and_the_other_solver_take
     assert m.benched == {"fatrop", "ipopt"}
     res = m.solve(state, ref, boxes, LOT)
     assert not res.ok and res.status == "no_solver"     # the controller brakes on not-ok
+
+
+def test_the_controller_does_not_switch_to_the_next_segment_far_from_the_cusp():
+    """Bench hard 1019 (every campaign, both methods): the start lay on the line across the
+    first segment's end tangent, 2 m from the cusp, so "within 5 cm of the cusp along its
+    tangent" held there and the stopped car switched to the final reverse segment at the start
+    and stood for 60 s. The switch now also needs the car near the segment's end."""
+    from icoil.co.planner import PathSegment, ReferencePath
+    t = np.linspace(0.0, 1.0, 41)
+    # a forward segment from (0, 0) curving to (1.5, 1.5), its end heading -45 deg: the start is
+    # on the line through the end across that heading
+    xs, ys = 1.5 * np.sin(0.5 * math.pi * t), 1.5 * (1 - np.cos(0.5 * math.pi * t))
+    yaw = np.unwrap(np.arctan2(np.gradient(ys), np.gradient(xs)))
+    seg0_pts = np.column_stack([xs, ys, yaw])
+    seg0_pts[-1, 2] = -math.pi / 4
+    s0 = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(xs), np.diff(ys)))])
+    seg1_pts = np.column_stack([np.linspace(1.5, 1.5, 5), np.linspace(1.5, 1.3, 5), np.full(5, -math.pi / 4)])
+    path = ReferencePath(segments=(PathSegment(1, seg0_pts, s0),
+                                   PathSegment(-1, seg1_pts, np.linspace(0.0, 0.2, 5))))
+    from icoil.co.geometry import LotBounds, Pose2D
+    task = ParkingTask(goal=Pose2D(x=1.5, y=1.3, yaw=-math.pi / 4),
+                       lot=LotBounds(x_min=-2.5, x_max=2.5, y_min=-0.8, y_max=2.5))
+    ctl = COController()
+    ctl.path, ctl._task, ctl._last_plan_ns = path, task, 0
+    ctl.step(1_000_000, (0.0, 0.0, 0.0, 0.0, 0.0), [], task)
+    assert ctl.segment == 0
+    ctl.step(2_000_000, (1.5, 1.5, -math.pi / 4, 0.0, 0.0), [], task)   # at the cusp: switch
+    assert ctl.segment == 1
