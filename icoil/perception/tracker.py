@@ -45,6 +45,9 @@ class TrackerConfig:
     accel_noise_mps2: float = 0.5  # white-acceleration process noise (pedestrians walk and turn back)
     measurement_noise_m: float = 0.03
     max_coast_frames: int = 5  # frames a track survives without a detection (reported while coasting)
+    # a coasting moving track is reported where it was last seen, its box grown by twice its
+    # speed x the time unseen (velocity 0), not extrapolated at constant velocity
+    coast_in_place: bool = True
     min_hits: int = 1  # detections before a track is reported
     coast_min_hits: int = 3  # a track with fewer detections is not reported in frames it was missed (noise blobs)
     strong_points: int = 0  # a track born of a detection with fewer silhouette points waits for a 2nd hit (0: off)
@@ -131,6 +134,7 @@ class _State:
     yaw_hist: np.ndarray | None = None  # static: complex per bin, sum of w e^{2 i yaw}
     view: tuple[float, float, float] | None = None  # static: ego pose (odom x, y, yaw) at the last fusion
     absorbed: int = 0  # detections taken for bad views of this track
+    seen_xy: tuple[float, float] | None = None  # the position at the last detection
 
 
 class Tracker:
@@ -212,6 +216,7 @@ class Tracker:
             t.hits += 1
             t.misses = 0
             t.stamp_ns = now_ns
+            t.seen_xy = (float(t.x[0]), float(t.x[1]))
         for di, cands in disagree.items():
             if di in used_d:
                 continue
@@ -235,7 +240,7 @@ class Tracker:
             P[2, 2] = P[3, 3] = 0.3 ** 2
             t = _State(self._next_id, d.class_id, np.array([d.x_m, d.y_m, 0.0, 0.0]), P,
                        complex(np.exp(2j * d.yaw_rad)), d.length_m, d.width_m, d.score, stamp_ns=now_ns,
-                       static=d.class_id in cfg.static_classes, first_points=d.n_points)
+                       static=d.class_id in cfg.static_classes, first_points=d.n_points, seen_xy=(d.x_m, d.y_m))
             if t.static:
                 t.yaw_hist = np.zeros(cfg.yaw_bins, complex)
                 self._fuse_static(t, d, sigma, R)
@@ -357,8 +362,19 @@ class Tracker:
                     or (t.hits < 2 and t.first_points < cfg.strong_points)):
                 continue
             yaw = 0.5 * math.atan2(t.yaw2.imag, t.yaw2.real)
-            out.append(Track(track_id=t.track_id, class_id=t.class_id, x_m=float(t.x[0]), y_m=float(t.x[1]),
-                             vx_mps=float(t.x[2]), vy_mps=float(t.x[3]), yaw_rad=yaw, length_m=t.length_m,
-                             width_m=t.width_m, score=t.score * (0.8 ** t.misses), hits=t.hits, misses=t.misses,
+            x, y, vx, vy, length, width = (float(t.x[0]), float(t.x[1]), float(t.x[2]), float(t.x[3]),
+                                           t.length_m, t.width_m)
+            if not t.static and t.misses and cfg.coast_in_place and t.seen_xy is not None:
+                # unseen (the blind zone in front of the bumper): where it was last seen, grown by
+                # how far it could have walked since, not carried on at its old velocity
+                # (pedestrians turn back and stop: bench seed 1014, the coasted track walked on
+                # 6 cm while the pedestrian turned, and the car hit it)
+                grow = 2.0 * math.hypot(vx, vy) * max(0.0, ((self._last_ns or 0) - t.stamp_ns) / 1e9)
+                x, y = t.seen_xy
+                vx = vy = 0.0
+                length, width = length + grow, width + grow
+            out.append(Track(track_id=t.track_id, class_id=t.class_id, x_m=x, y_m=y,
+                             vx_mps=vx, vy_mps=vy, yaw_rad=yaw, length_m=length,
+                             width_m=width, score=t.score * (0.8 ** t.misses), hits=t.hits, misses=t.misses,
                              stamp_ns=self._last_ns or 0))
         return out

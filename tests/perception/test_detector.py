@@ -374,6 +374,34 @@ def test_a_one_frame_blob_does_not_coast_but_a_confirmed_track_does():
     assert len(out) == 1 and out[0].misses == 1 and out[0].hits == 3
 
 
+def test_an_unseen_pedestrian_stays_where_last_seen_and_grows_instead_of_walking_on():
+    """Bench seed 1014 (normal and hard, both methods): a pedestrian close in front of the car
+    left the cameras' view as it turned back at the end of its walk; the coasting track went on
+    at the old velocity, 6 cm the wrong way in 6 frames, and the car hit it. A coasting moving
+    track is now reported where it was last seen, grown by twice its speed x the time unseen,
+    velocity 0: wherever it walked, or stopped, it is inside."""
+    tr, dt = Tracker(), 50_000_000
+    for k in range(20):
+        out = tr.update(k * dt, [_det(0.5, 1.0 - 0.0075 * k, cls="pedestrian")])   # 0.15 m/s down
+    last = out[0]
+    assert last.vy_mps == pytest.approx(-0.15, abs=0.02)
+    for m in range(1, 5):                                     # unseen for 4 frames (0.2 s)
+        out = tr.update((19 + m) * dt, [])
+    t = out[0]
+    assert (t.x_m, t.y_m) == pytest.approx((last.x_m, last.y_m)) and t.vx_mps == t.vy_mps == 0.0
+    grow = t.length_m - last.length_m
+    assert grow == pytest.approx(2 * 0.15 * 0.2, abs=0.01)
+    for truth_y in (last.y_m - 0.15 * 0.2, last.y_m + 0.15 * 0.2, last.y_m):   # walked on, turned, stopped
+        assert abs(truth_y - t.y_m) <= t.width_m / 2
+    from icoil.perception.tracker import TrackerConfig
+    old = Tracker(TrackerConfig(coast_in_place=False))
+    for k in range(20):
+        old.update(k * dt, [_det(0.5, 1.0 - 0.0075 * k, cls="pedestrian")])
+    for m in range(1, 5):
+        o = old.update((19 + m) * dt, [])[0]
+    assert o.y_m < last.y_m - 0.025 and o.length_m == last.length_m   # the old rule walked it on
+
+
 def test_predict_moves_tracks_without_changing_them():
     tr = Tracker()
     dt = 50_000_000
