@@ -304,11 +304,15 @@ class MPC:
             self.reset()
             return MPCResult(False, "infeasible_start", *empty, time.perf_counter() - t0, "none",
                              len(rows))
-        if np.any(dynamic) and self._clearance(state[None, :], rows[dynamic], wide, 0) < -cfg.constraint_tol_m:
-            # a pedestrian already inside d_safe: holding it to "no closer than now" on covering
-            # circles does not keep the rectangle's corner off it (bench normal 1004: the car
-            # crept on into a pedestrian that had stopped 2 cm off it, its velocity still
-            # estimated as leaving). Brake now, without spending a solve; stand until it is out.
+        if np.any(dynamic) and self._clearance(state[None, :], rows[dynamic], wide, 0) < -cfg.constraint_tol_m \
+                and not self._moves_away(state, rows[dynamic], direction, wide):
+            # a pedestrian already inside d_safe, and the segment's direction does not lead away
+            # from it: holding it to "no closer than now" on covering circles does not keep the
+            # rectangle's corner off it (bench normal 1004: the car crept on into a pedestrian
+            # that had stopped 2 cm off it, its velocity still estimated as leaving). Brake now,
+            # without spending a solve. Leading away (a re-plan around it where it stands backs
+            # out), the relaxed solve goes ahead: a pedestrian pacing in the blind zone in front
+            # of the car would otherwise hold it for ever (bench seed 1014).
             self.reset()
             return MPCResult(False, "pedestrian_within_d_safe", *empty, time.perf_counter() - t0, "none",
                              len(rows))
@@ -415,6 +419,14 @@ class MPC:
         return MPCResult(ok, status if not ok else "ok", states, inputs,
                          time.perf_counter() - t0, name, len(rows),
                          int(stats.get("iter_count", 0)))
+
+    def _moves_away(self, state, rows: np.ndarray, direction: int, wide: LotBounds) -> bool:
+        """Whether a 2 cm straight step in ``direction`` gains clearance from ``rows``."""
+        step = np.array(state, float)
+        step[0] += 0.02 * direction * np.cos(state[2])
+        step[1] += 0.02 * direction * np.sin(state[2])
+        return (self._clearance(step[None, :], rows, wide, 0, d_safe_m=0.0)
+                > self._clearance(np.asarray(state, float)[None, :], rows, wide, 0, d_safe_m=0.0) + 1e-4)
 
     def _wall_margin(self, state, lot: LotBounds) -> float:
         """``wall_margin_m``, or less for a start already closer to a wall (odometry noise put a

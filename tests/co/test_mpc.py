@@ -135,6 +135,12 @@ def test_a_pedestrian_already_inside_d_safe_stops_the_car_even_if_predicted_to_l
     mpc.reset()
     res = mpc.solve(state, ref, [ped] + cars, LOT, 1)
     assert not res.ok and res.status == "pedestrian_within_d_safe" and res.solver == "none"  # brake now
+    back = ref.copy()                       # a segment leading away (reverse): solved, relaxed
+    back[:, 0] = state[0] - 0.1 * CFG.dt_s * k * math.cos(0.776)
+    back[:, 1] = state[1] - 0.1 * CFG.dt_s * k * math.sin(0.776)
+    back[:, 4] = -0.1
+    mpc.reset()
+    assert mpc.solve(state * np.array([1, 1, 1, 0, 1]), back, [ped] + cars, LOT, -1).status != "pedestrian_within_d_safe"
     still = Box(x=1.1087, y=0.5123, yaw=0.0, length_m=0.12, width_m=0.12, kind="parked_car")
     mpc.reset()
     res = mpc.solve(state, ref, [still] + cars, LOT, 1)
