@@ -43,6 +43,7 @@ __all__ = ["MPCConfig", "MPCResult", "MPC", "NX", "NU"]
 log = logging.getLogger(__name__)
 NX, NU, NREF, NOBS = 5, 2, 5, 8
 _DUMMY = np.array([1e4, 1e4, 1.0, 0.0, 1e-3, 1e-3, 0.0, 0.0])
+_NO_WALLS = LotBounds(x_min=-1e6, x_max=1e6, y_min=-1e6, y_max=1e6)  # box clearances alone
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -297,15 +298,14 @@ class MPC:
         empty = (np.zeros((H + 1, NX)), np.zeros((H, NU)))
         if not np.all(np.isfinite(state)) or not np.all(np.isfinite(ref)):
             return MPCResult(False, "invalid_input", *empty, time.perf_counter() - t0, "none", len(rows))
-        wide = LotBounds(x_min=-1e6, x_max=1e6, y_min=-1e6, y_max=1e6)
-        box0 = self._clearance(state[None, :], rows, wide, 0, d_safe_m=0.0) if len(rows) else np.inf
+        box0 = self._clearance(state[None, :], rows, _NO_WALLS, 0, d_safe_m=0.0) if len(rows) else np.inf
         wall0 = self._clearance(state[None, :], rows[:0], lot, 0, d_safe_m=0.0)
         if wall0 < -cfg.constraint_tol_m or box0 < -max(cfg.constraint_tol_m, cfg.max_start_overlap_m):
             self.reset()
             return MPCResult(False, "infeasible_start", *empty, time.perf_counter() - t0, "none",
                              len(rows))
-        if np.any(dynamic) and self._clearance(state[None, :], rows[dynamic], wide, 0) < -cfg.constraint_tol_m \
-                and not self._moves_away(state, rows[dynamic], direction, wide):
+        if np.any(dynamic) and self._clearance(state[None, :], rows[dynamic], _NO_WALLS, 0) < -cfg.constraint_tol_m \
+                and not self._moves_away(state, rows[dynamic], direction):
             # a pedestrian already inside d_safe, and the segment's direction does not lead away
             # from it: holding it to "no closer than now" on covering circles does not keep the
             # rectangle's corner off it (bench normal 1004: the car crept on into a pedestrian
@@ -319,12 +319,17 @@ class MPC:
         order = [n for n in self._solver_order(solver) if n not in self.benched]
         if not order:
             return MPCResult(False, "no_solver", *empty, time.perf_counter() - t0, "none", len(rows))
+        # pairs relaxed by _relax_close_pairs are held to "no closer than at the start" (no
+        # deeper, for a box that overlaps the car at the start); a start nearer a wall than the
+        # margin keeps its own clearance from it
+        d_eff = min(cfg.d_safe_m, box0)
+        wall_m = min(cfg.wall_margin_m, max(wall0 - 1e-3, 0.0))
         res = None
         for name in order:
             if res is not None and time.perf_counter() - t0 > cfg.fallback_within_s:
                 log.debug("MPC: no fallback after %.0f ms of %s", 1e3 * (time.perf_counter() - t0), res.solver)
                 break
-            res = self._solve_with(name, state, ref, rows, lot, direction, t0)
+            res = self._solve_with(name, state, ref, rows, lot, direction, t0, d_eff, wall_m)
             if res.ok:
                 self._warm = np.column_stack([res.states, np.vstack([res.inputs, [0.0, 0.0]])])
                 return res
@@ -332,7 +337,7 @@ class MPC:
             log.debug("MPC %s failed: %s", name, res.status)
         return res
 
-    def _bounds(self, prob: _Problem, state, lot: LotBounds, direction: int):
+    def _bounds(self, prob: _Problem, state, lot: LotBounds, direction: int, m: float):
         cfg, H = self.cfg, self.cfg.horizon
         lbx = np.full((H + 1, NX + NU), -np.inf)
         ubx = np.full((H + 1, NX + NU), np.inf)
@@ -346,7 +351,6 @@ class MPC:
         lbx[:, 6], ubx[:, 6] = -cfg.max_steer_rate_rps, cfg.max_steer_rate_rps
         lbx, ubx = lbx.ravel()[: prob.n_w], ubx.ravel()[: prob.n_w]
         kinds = prob.kinds
-        m = self._wall_margin(state, lot)
         lbg = np.where(kinds == "eq", 0.0, np.where(kinds == "obs", prob.rad2,
                        np.where(kinds == "wx", lot.x_min + m, lot.y_min + m)))
         ubg = np.where(kinds == "eq", 0.0, np.where(kinds == "obs", np.inf,
@@ -375,14 +379,14 @@ class MPC:
         if n and n % len(lb) == 0 and np.any(lb < prob.rad2):
             lbg[mask] = np.tile(lb, n // len(lb))
 
-    def _solve_with(self, name, state, ref, rows, lot, direction, t0) -> MPCResult:
+    def _solve_with(self, name, state, ref, rows, lot, direction, t0, d_eff, wall_m) -> MPCResult:
         cfg, H = self.cfg, self.cfg.horizon
         prob = self.problem(len(rows), name)
         obs = np.tile(_DUMMY, (prob.k_obs, 1))
         obs[: len(rows)] = rows
         p = np.concatenate([state, ref.T.ravel(order="F"), obs.T.ravel(order="F")])
         z0 = self._guess(state, ref, H).ravel()[: prob.n_w]
-        lbx, ubx, lbg, ubg = self._bounds(prob, state, lot, direction)
+        lbx, ubx, lbg, ubg = self._bounds(prob, state, lot, direction, wall_m)
         self._relax_close_pairs(prob, state, obs, lbg)
         z0 = np.clip(z0, lbx, ubx)
         def call():
@@ -407,33 +411,20 @@ class MPC:
         states, inputs = z[:, :NX], z[:H, NX:]
         status = str(stats.get("return_status", "unknown"))
         ok = bool(stats.get("success", False)) and np.all(np.isfinite(z))
-        # pairs relaxed by _relax_close_pairs are held to "no closer than at the start" (no
-        # deeper, for a box that overlaps the car at the start)
-        d_eff = cfg.d_safe_m
-        if len(rows):
-            wide = LotBounds(x_min=-1e6, x_max=1e6, y_min=-1e6, y_max=1e6)
-            d_eff = min(d_eff, self._clearance(state[None, :], rows, wide, 0, d_safe_m=0.0))
         if ok and self._clearance(states[1:], rows, lot, 1, d_safe_m=d_eff,
-                                  wall_margin_m=self._wall_margin(state, lot)) < -cfg.constraint_tol_m:
+                                  wall_margin_m=wall_m) < -cfg.constraint_tol_m:
             ok, status = False, "constraint_violation"
         return MPCResult(ok, status if not ok else "ok", states, inputs,
                          time.perf_counter() - t0, name, len(rows),
                          int(stats.get("iter_count", 0)))
 
-    def _moves_away(self, state, rows: np.ndarray, direction: int, wide: LotBounds) -> bool:
+    def _moves_away(self, state, rows: np.ndarray, direction: int) -> bool:
         """Whether a 2 cm straight step in ``direction`` gains clearance from ``rows``."""
         step = np.array(state, float)
         step[0] += 0.02 * direction * np.cos(state[2])
         step[1] += 0.02 * direction * np.sin(state[2])
-        return (self._clearance(step[None, :], rows, wide, 0, d_safe_m=0.0)
-                > self._clearance(np.asarray(state, float)[None, :], rows, wide, 0, d_safe_m=0.0) + 1e-4)
-
-    def _wall_margin(self, state, lot: LotBounds) -> float:
-        """``wall_margin_m``, or less for a start already closer to a wall (odometry noise put a
-        corner 3 mm off the wall on bench hard 1017, and every solve failed): no closer than now."""
-        c = float(np.min(wall_clearance(self.fp, np.array([state[0]]), np.array([state[1]]),
-                                        np.array([state[2]]), lot)))
-        return min(self.cfg.wall_margin_m, max(c - 1e-3, 0.0))
+        return (self._clearance(step[None, :], rows, _NO_WALLS, 0, d_safe_m=0.0)
+                > self._clearance(np.asarray(state, float)[None, :], rows, _NO_WALLS, 0, d_safe_m=0.0) + 1e-4)
 
     def _clearance(self, states: np.ndarray, rows: np.ndarray, lot: LotBounds, k0: int,
                    d_safe_m: float | None = None, wall_margin_m: float | None = None) -> float:

@@ -133,7 +133,6 @@ class _State:
     wxy: np.ndarray = field(default_factory=lambda: np.zeros(2))  # static: sum of R^-1 z
     yaw_hist: np.ndarray | None = None  # static: complex per bin, sum of w e^{2 i yaw}
     view: tuple[float, float, float] | None = None  # static: ego pose (odom x, y, yaw) at the last fusion
-    absorbed: int = 0  # detections taken for bad views of this track
     seen_xy: tuple[float, float] | None = None  # the position at the last detection
 
 
@@ -272,7 +271,6 @@ class Tracker:
     def _absorb(t: _State, matched: bool) -> None:
         """A detection that disagrees with established track ``t`` but overlaps it: a bad view
         of it, not fused (and no new track). The track was seen."""
-        t.absorbed += 1
         if not matched:
             t.misses = 0
             t.hits += 1
