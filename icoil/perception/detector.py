@@ -65,6 +65,11 @@ class DetectorConfig:
     top_margin_m: float = 0.02  # top points are used only when the camera is this much above the top
     edge_angle_deg: float = 60.0  # silhouette normals within this of the world's down (up) are contact (top) edges
     min_blob_px: int = 6  # colour blobs smaller than this (image noise) are dropped
+    # classes whose bottom edge hidden behind the own car's body counts as a contact edge (at the
+    # line of sight over the body: at most the blind band's depth beyond the true one, ~12 cm in
+    # front of the bumper with the twin's rig); () = only visible contact edges, as before
+    hidden_contact_classes: tuple[str, ...] = ("pedestrian",)
+    hidden_starts_m: tuple[float, ...] = (0.03, 0.06, 0.09, 0.12)  # ... and their refinement also starts this much nearer
     close_px: int = 3  # class masks of noisy images are closed with a square this size (0 / 1: never) ...
     close_noise: float = 2.0  # ... when the floor's pixel noise (colours.floor_stats) is at least this (levels)
     refine: RefineConfig = field(default_factory=RefineConfig)  # silhouette refinement (refine.py)
@@ -149,10 +154,12 @@ class ObstacleDetector:
         self._track_cost: dict[int, float] = {}  # track id -> mean cost of its last refinement
 
     # -- stage 1-2: silhouette points ------------------------------------------------------
-    def silhouette_points(self, images: Mapping[str, np.ndarray]) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """Per class: (points N x 2 in base_link, is_contact N bool, camera index N int)."""
+    def silhouette_points(self, images: Mapping[str, np.ndarray]
+                          ) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+        """Per class: (points N x 2 in base_link, is_contact N bool, camera index N int, is a
+        contact point standing in for one the own body hides N bool)."""
         cfg = self.config
-        acc: dict[str, list] = {c: [[], [], []] for c in self.priors}
+        acc: dict[str, list] = {c: [[], [], [], []] for c in self.priors}
         nc = len(self._tables)
         self._masks = {c: [(None, None)] * nc for c in self.priors}
         self._labels = {c: [None] * nc for c in self.priors}
@@ -166,7 +173,8 @@ class ObstacleDetector:
                 raise ImageError(f"camera {t.cam.name}: expected {H}x{W}x3 uint8, got {img.shape} {img.dtype}")
             present.append((ci, img))
         if not present:
-            return {c: (np.zeros((0, 2)), np.zeros(0, bool), np.zeros(0, np.int16)) for c in self.priors}
+            return {c: (np.zeros((0, 2)), np.zeros(0, bool), np.zeros(0, np.int16), np.zeros(0, bool))
+                    for c in self.priors}
         stats = [floor_stats(img, cfg.colours) for _, img in present]  # white balance and noise per image
         offsets = [o for o, _ in stats]
         if len({img.shape[1] for _, img in present}) == 1:  # one classify call on the stacked images
@@ -234,34 +242,46 @@ class ObstacleDetector:
                 inside = (qu >= 0) & (qu < W) & (qv >= 0) & (qv < H)
                 free = inside & ~blocked[np.clip(qv, 0, H - 1), np.clip(qu, 0, W - 1)]
                 bottom = ok & free & (cosd > self._cos_edge)
+                hidden = np.zeros_like(bottom)
+                if cls in cfg.hidden_contact_classes:
+                    # the object's bottom hidden by the own car's body (a pedestrian right in front
+                    # of the bumper: its feet are below the bonnet's line of sight): the edge where
+                    # the body hides it, cast onto the ground, stands in for the contact points
+                    own = inside & t.self_mask[np.clip(qv, 0, H - 1), np.clip(qu, 0, W - 1)]
+                    hidden = ok & own & (cosd > self._cos_edge) & ~bottom
+                    bottom |= hidden
                 top = ok & free & (cosd < -self._cos_edge)
-                pts, contact = [], []
+                pts, contact, hid = [], [], []
                 if bottom.any():
                     xy, good = ground_points(cam, ub[bottom] + 0.5 * nx[bottom], vb[bottom] + 0.5 * ny[bottom], 0.0)
                     pts.append(xy[good])
                     contact.append(np.ones(int(good.sum()), bool))
+                    hid.append(hidden[bottom][good])
                 use_top = not prior.round and cam.origin_m[2] > prior.height_m + cfg.top_margin_m
                 if use_top and top.any():
                     xy, good = ground_points(cam, ub[top] + 0.5 * nx[top], vb[top] + 0.5 * ny[top], prior.height_m)
                     pts.append(xy[good])
                     contact.append(np.zeros(int(good.sum()), bool))
+                    hid.append(np.zeros(int(good.sum()), bool))
                 if pts:
                     p = np.concatenate(pts)
                     acc[cls][0].append(p)
                     acc[cls][1].append(np.concatenate(contact))
                     acc[cls][2].append(np.full(len(p), ci, np.int16))
+                    acc[cls][3].append(np.concatenate(hid))
         return self._gathered(acc)
 
-    def _gathered(self, acc: dict[str, list]) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    def _gathered(self, acc: dict[str, list]) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
         """The per-class point lists concatenated, points beyond ``max_range_m`` dropped."""
         out = {}
         r = self.config.max_range_m
-        for cls, (p, c, k) in acc.items():
+        for cls, (p, c, k, h) in acc.items():
             p = np.concatenate(p) if p else np.zeros((0, 2))
             c = np.concatenate(c) if c else np.zeros(0, bool)
             k = np.concatenate(k) if k else np.zeros(0, np.int16)
+            h = np.concatenate(h) if h else np.zeros(0, bool)
             keep = (np.abs(p) < r).all(axis=1) if len(p) else np.zeros(0, bool)
-            out[cls] = (p[keep], c[keep], k[keep])
+            out[cls] = (p[keep], c[keep], k[keep], h[keep])
         return out
 
     # -- stage 3: clusters -----------------------------------------------------------------
@@ -302,9 +322,9 @@ class ObstacleDetector:
             self._track_cost = {k: v for k, v in self._track_cost.items() if k in live}
         origins = np.array([t.cam.origin_m[:2] for t in self._tables])
         out: list[Detection] = []
-        for cls, (pts, contact, cams) in self.silhouette_points(images).items():
+        for cls, (pts, contact, cams, hidden) in self.silhouette_points(images).items():
             prior = self.priors[cls]
-            cp, ck, tp = pts[contact], cams[contact], pts[~contact]
+            cp, ck, tp, ch = pts[contact], cams[contact], pts[~contact], hidden[contact]
             if len(cp) == 0:
                 continue
             groups = self._clusters(cp)
@@ -324,8 +344,17 @@ class ObstacleDetector:
                 fit = fit_circle(cp[idx], eye, prior) if prior.round else fit_box(cp[idx], tops, eye, prior)
                 if fit is not None:
                     counts = np.bincount(np.concatenate([ck[idx], tk[owner == gi]]), minlength=len(origins))
+                    starts = []
+                    if ch[idx].mean() > 0.5:
+                        # mostly hidden contact: the true near edge lies up to the blind band's
+                        # depth nearer the camera than these points; the refinement also starts
+                        # from poses shifted that way (from the fit alone it stops in a local
+                        # minimum 4-9 cm too far out when the view is cut by the image side)
+                        u = np.array(fit[:2]) - eye
+                        u /= max(float(np.linalg.norm(u)), 1e-9)
+                        starts = [(fit[0] - u[0] * s, fit[1] - u[1] * s, fit[2]) for s in self.config.hidden_starts_m]
                     cand.append((len(idx) + len(tops), fit,
-                                 [int(c) for c in np.flatnonzero(counts >= self.config.refine.min_points)]))
+                                 [int(c) for c in np.flatnonzero(counts >= self.config.refine.min_points)], starts))
             fits = self._refine_all(cls, prior, cand)
             fits.sort(key=lambda f: (-f[2], -f[0]))  # silhouette-matched first, then by support
             fits = [f[:2] for f in fits]
@@ -364,12 +393,12 @@ class ObstacleDetector:
         done: list[tuple] = []
         out: list[tuple[int, tuple, bool]] = []  # (support, fit, refined or held)
         for k, i in enumerate(order):
-            n, fit, cams = cand[i]
+            n, fit, cams, starts = cand[i]
             fit0 = fit
             if n >= cfg.refine_min_support:
                 rest = [cand[j][1] for j in order[k + 1:]] if cfg.exclude_unrefined else []
                 others = [p[:3] for p in done + rest if self._separate(prior, fit, p)]
-                fit = self._refined(cls, prior, fit, cams, others)
+                fit = self._refined(cls, prior, fit, cams, others, starts)
                 if fit is None:  # its pixels are those of the objects refined before it
                     continue
             done.append(fit)
@@ -410,10 +439,12 @@ class ObstacleDetector:
             return None
         return (float(h[k, 0]), float(h[k, 1]), float(h[k, 2])), int(h[k, 3])
 
-    def _refined(self, cls: str, prior: ObjectPrior, fit: tuple, cams: list[int], others: list = ()) -> tuple | None:
+    def _refined(self, cls: str, prior: ObjectPrior, fit: tuple, cams: list[int], others: list = (),
+                 starts: list = ()) -> tuple | None:
         """The fit after silhouette refinement (refine.py), when enabled and in range; the
-        pixels where ``others`` (poses in base_link) project are not compared. None when
-        they cover nearly all of the object's pixels (refine.py ``explained``)."""
+        pixels where ``others`` (poses in base_link) project are not compared; ``starts``: more
+        start poses for the search. None when they cover nearly all of the object's pixels
+        (refine.py ``explained``)."""
         rc = self.config.refine
         bx, by, byaw, length, width = fit
         ego = self.config.ego
@@ -429,13 +460,14 @@ class ObstacleDetector:
             return hint[0][0], hint[0][1], hint[0][2], length, width, True
         out = self._refiner.refine((bx, by, byaw), (length, width, prior.height_m), prior.round, cams,
                                    self._masks[cls], self._labels[cls], seed=None if hint is None else hint[0],
-                                   others=others)
+                                   others=others, starts=starts)
         if out is None:
             return None if self._refiner.explained else fit
         (x, y, yaw), cost = out
         if hint is not None:
             self._track_cost[hint[1]] = cost
-        if math.hypot(x - bx, y - by) > prior.length_m:  # ran off: keep the fit
+        reach = prior.length_m + max((math.hypot(sx - bx, sy - by) for sx, sy, _ in starts), default=0.0)
+        if math.hypot(x - bx, y - by) > reach:  # ran off: keep the fit
             return fit
         yaw = (yaw + math.pi / 2) % math.pi - math.pi / 2
         return x, y, (0.0 if prior.round else yaw), length, width

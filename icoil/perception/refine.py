@@ -253,7 +253,7 @@ class SilhouetteRefiner:
 
     def refine(self, pose: tuple[float, float, float], size: tuple[float, float, float], round_: bool,
                cams: list[int], masks: list, labels: list, *, seed: tuple[float, float, float] | None = None,
-               others: list[tuple[float, float, float]] = (),
+               others: list[tuple[float, float, float]] = (), starts: list[tuple[float, float, float]] = (),
                ) -> tuple[tuple[float, float, float], float] | None:
         """Best (x, y, yaw) in base_link and its mean cost per compared pixel (0 = a perfect
         match, 1 = all wrong), or None when no camera view is usable.
@@ -266,7 +266,8 @@ class SilhouetteRefiner:
         levels); if that ends above ``seeded_max_cost`` the full schedule runs as without.
         ``others``: poses (base_link) of the other objects of the class this frame; with
         ``exclude_others`` the pixels their solids cover are not compared (a neighbour whose
-        blob merges with this one's does not pull the fit)."""
+        blob merges with this one's does not pull the fit). ``starts``: more start poses, scored
+        with the start grid (the best of all begins the descent)."""
         cfg = self.config
         length, width, height = size
         base = _solid(length, width, height, round_, cfg.cylinder_sides)
@@ -284,10 +285,11 @@ class SilhouetteRefiner:
         dims = (0, 1) if round_ else (0, 1, 2)
         if seed is not None and not (round_ and not cfg.seed_round):
             levels = min(cfg.seeded_levels, cfg.levels)
-            p, c = self._descend(costs, self._starts(pose, size, round_) + [tuple(seed)], dims, levels, cfg.levels - levels)
+            p, c = self._descend(costs, self._starts(pose, size, round_) + [tuple(seed)] + list(starts), dims, levels,
+                                 cfg.levels - levels)
             if c / n_px <= cfg.seeded_max_cost:
                 return p, c / n_px
-        p, c = self._descend(costs, self._starts(pose, size, round_), dims, cfg.levels, 0)
+        p, c = self._descend(costs, self._starts(pose, size, round_) + list(starts), dims, cfg.levels, 0)
         return p, c / n_px
 
     def _starts(self, pose: tuple[float, float, float], size: tuple[float, float, float], round_: bool) -> list:

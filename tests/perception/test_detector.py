@@ -348,6 +348,23 @@ def test_an_unseen_parked_car_coasts_long_but_a_stale_copy_beside_a_seen_one_doe
             assert len(old) == 1 and old[0].misses == 50 and (old[0].x_m, old[0].y_m) == pytest.approx((1.0, 0.5))
 
 
+def test_a_few_misfit_views_of_an_occluded_parked_car_do_not_evict_its_track():
+    """An established parked-car track unseen for a while (a pedestrian standing in front of
+    the car hides it) and two views, from 1.1 m, of a box 80 deg off and 0.3 m beside it that
+    overlaps it (hard seed 1014: the detector's misfit of the car's partly hidden end). The new
+    track is as likely the misfit: the established one stays, the misfit, seen no more, goes."""
+    dt = 50_000_000
+    tr = Tracker()
+    for k in range(30):
+        tr.update(k * dt, [_car(1.0, 0.5, math.pi / 2, ego=(1.0, 1.5 + 0.02 * k, -math.pi / 2))])
+    for m in range(60):
+        dets = [_car(1.0, 0.2, math.pi / 2 + 1.4, ego=(1.0, 1.3, -math.pi / 2))] if m in (4, 5) else []
+        out = tr.update((30 + m) * dt, dets)
+    assert [t.track_id for t in out] == [1]
+    assert (out[0].x_m, out[0].y_m) == pytest.approx((1.0, 0.5))
+    assert abs(math.remainder(out[0].yaw_rad - math.pi / 2, math.pi)) < 0.01
+
+
 def test_near_views_still_correct_a_parked_car_track_built_from_far_views():
     """The detector gets far parked cars' heading wrong (80-90 deg at 2 m): 20 views from 2 m
     give the track the wrong heading, but they weigh little against a view from 0.5 m
@@ -461,3 +478,40 @@ def test_white_balance_is_a_no_op_on_clean_frames_and_off_without_floor(sim):
     white = np.full((120, 160, 3), 250, np.uint8)  # no floor-like pixel at all: no correction
     assert np.all(floor_stats(white, ColourRules())[0] == 0)
     assert np.all(floor_stats(black, ColourRules(floor_rgb=None))[0] == 0)
+
+
+@pytest.mark.parametrize("lx,ly", [(0.48, 0.0), (0.52, 0.07), (0.56, -0.09)])
+def test_a_pedestrian_whose_feet_the_bumper_hides_is_still_found(sim, lx, ly):
+    """A pedestrian 1-9 cm in front of the bumper: the bonnet hides its feet from the front
+    camera (the ground is unseen up to ~12 cm ahead), so it had no contact edge and was not
+    detected at all while it filled a third of the image; the car drove into it (normal seed
+    1108: it had stopped for it, then re-planned and went forward). The edge where the body
+    hides it, cast onto the ground, now stands in for its contact edge."""
+    import dataclasses
+
+    from icoil.perception.calibration import Pose2D
+    from icoil.perception.detector import DetectorConfig
+    from twin.scenarios import make_scenario
+
+    sc = dataclasses.replace(make_scenario("normal", 3), image_noise=False)
+    sim.reset(sc)
+    ped = next(g for g in sim.objects(include_walls=False) if g.kind == PEDESTRIAN)
+    yaw = 0.4
+    x = ped.x_m - (lx * math.cos(yaw) - ly * math.sin(yaw))
+    y = ped.y_m - (lx * math.sin(yaw) + ly * math.cos(yaw))
+    sim.reset(dataclasses.replace(sc, start_pose=(x, y, yaw)))
+    ped = next(g for g in sim.objects(include_walls=False) if g.object_id == ped.object_id)
+    fr = sim.render()
+    pose = pose_of(sim)
+    plx, ply = pose.to_local(np.array([[ped.x_m, ped.y_m]]))[0]
+    assert abs(plx - lx) < 0.01 and abs(ply - ly) < 0.01  # the placement under test
+    images = {n: f.rgb for n, f in fr.items()}
+    rig = rig_of(fr)
+
+    def err(cfg):
+        ds = ObstacleDetector(rig, cfg).detect(images, pose)
+        return min((math.hypot(d.x_m - ped.x_m, d.y_m - ped.y_m) for d in ds if d.class_id == PEDESTRIAN),
+                   default=math.inf)
+
+    assert err(DetectorConfig(hidden_contact_classes=())) > 0.3  # visible contact edges only: missed
+    assert err(DetectorConfig()) < 0.03
