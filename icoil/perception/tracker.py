@@ -253,9 +253,12 @@ class Tracker:
     def _duplicate(self, t: _State, seen: list[_State]) -> bool:
         """Whether a track detected this frame overlaps ``t``: then ``t`` is a stale copy of an
         object still in view (hard seed 1009: one 8 cm off a car tracked anew coasted on and was
-        dragged onto a phantom), not a parked car out of view, and gets no long coast."""
+        dragged onto a phantom), not a parked car out of view, and gets no long coast. Only an
+        established track evicts it: a new one is as likely a misfit (hard seed 1014: a car
+        occluded by a pedestrian for a few frames was replaced by a box 80 deg off from one
+        bad view and never came back, and the box closed the goal slot)."""
         box = self._box(t)
-        return any(o is not t and o.class_id == t.class_id
+        return any(o is not t and o.class_id == t.class_id and self._established(o)
                    and oriented_iou(box, self._box(o)) >= self.config.static_absorb_iou for o in seen)
 
     @staticmethod
