@@ -112,6 +112,7 @@ class TwinNode:
         ns = cfg.namespace
         self.inbox = _CommandInbox()
         self.missed_commands = 0
+        self.latencies_ns: list[int] = []
         self._warn_missed = RateLimitedLog(log, 2.0)
         pub = node.create_publisher
         self._cam_names = tuple(m.name for m in sim.config.cameras.mounts)
@@ -241,7 +242,15 @@ class TwinNode:
         level = 0 if not (self.inbox.invalid or stats["malformed"] or self.missed_commands) else 1
         return msgs.diagnostic_array(now, [(level, f"{self.node.name}: commands", "command input", "twin", {
             "received": self.inbox.received, "invalid": self.inbox.invalid, "malformed": stats["malformed"],
-            "missed_lockstep_frames": self.missed_commands, "invalid_in_sim": self.sim.invalid_commands})])
+            "missed_lockstep_frames": self.missed_commands, "invalid_in_sim": self.sim.invalid_commands,
+            **self._latency_fields()})])
+
+    def _latency_fields(self) -> dict:
+        """Lockstep: the episode's measured command latency so far (ms), p50 and max."""
+        if not self.latencies_ns:
+            return {}
+        a = np.array(self.latencies_ns) / 1e6
+        return {"latency_p50_ms": round(float(np.median(a)), 1), "latency_max_ms": round(float(a.max()), 1)}
 
     # -- episodes -----------------------------------------------------------------------------
     def run_episode(self, scenario: Scenario, on_frame: Callable[[object], None] | None = None) -> EpisodeRecord:
@@ -250,6 +259,7 @@ class TwinNode:
         status = sim.reset(scenario)
         self.inbox.latest = None
         self.missed_commands = 0
+        self.latencies_ns = []  # lockstep: wall time from frame i on the wire to its command
         frame_ns = sim.config.physics.frame_ns
         substeps = sim.config.physics.substeps
         pending: list[tuple[int, DriveCommand]] = []  # (effective sim time ns, command)
@@ -257,8 +267,12 @@ class TwinNode:
         last_seen = None
         while status.outcome is None and not self.stop_requested:
             t_i = sim.sim_time_ns
-            published = time.perf_counter_ns()
             self.publish_frame(status)
+            # the frame is on the wire (odometry last): the latency counts from here. Before, the
+            # clock started ahead of the cameras' rendering, so the twin's own render time (30-
+            # 60 ms for four TinyRenderer cameras on a loaded 2-core host) was charged to the car
+            # as compute latency, and the same controller drove 2-4 frames late on a slow machine
+            published = time.perf_counter_ns()
             if cfg.lockstep:
                 got = self.inbox.wait_for_stamp(t_i, cfg.command_wait_s, lambda: self.stop_requested)
                 if got is None:
@@ -267,7 +281,9 @@ class TwinNode:
                                 "command and brakes after the command timeout", sim.frame_index, t_i / 1e9,
                                 cfg.command_wait_s)
                 else:
-                    latency = max(0, got[2] - published) if cfg.compute_latency == "measured" else 0
+                    measured = max(0, got[2] - published)
+                    self.latencies_ns.append(measured)
+                    latency = measured if cfg.compute_latency == "measured" else 0
                     pending.append((t_i + latency, got[1]))
             else:
                 got = self.inbox.latest

@@ -77,6 +77,26 @@ def test_measured_compute_latency_delays_the_command(zenoh_config):
     assert d(zero) >= d(fast) - 1e-3
 
 
+def test_measured_latency_starts_when_the_frame_is_on_the_wire(zenoh_config, monkeypatch):
+    """The twin's own rendering is not the car's latency: an instant controller's measured
+    latency stays below the time the twin takes to render and publish a frame with its four
+    cameras (it used to include it: a slow host made the same controller drive frames late)."""
+    publish_ns = []
+    orig = TwinNode.publish_frame
+
+    def timed(self, status):
+        t0 = time.perf_counter_ns()
+        orig(self, status)
+        publish_ns.append(time.perf_counter_ns() - t0)
+    monkeypatch.setattr(TwinNode, "publish_frame", timed)
+    _, twin, _ = run(zenoh_config, drive, timeout_s=0.5, latency="measured", cameras=True)
+    assert len(twin.latencies_ns) >= 10
+    # the controller answers the odometry, published last, in well under a rendered frame
+    assert np.median(twin.latencies_ns) < np.median(publish_ns), (np.median(twin.latencies_ns), np.median(publish_ns))
+    fields = twin._latency_fields()
+    assert 0 <= fields["latency_p50_ms"] <= fields["latency_max_ms"]
+
+
 def _final_xy(record):
     gx, gy, _ = record.goal_pose
     return record.__dict__.get("_final_xy", None) or _FINAL[record.trajectory_hash]
