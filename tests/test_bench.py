@@ -49,9 +49,16 @@ def ray_logs(tmp: Path) -> str:
 
 
 @pytest.fixture
-def ray_head():
-    """A one-node Ray cluster started with `ray start --head`; yields (ray executable, GCS port, temp dir)."""
+def ray_head(monkeypatch):
+    """A one-node Ray cluster started with `ray start --head`; yields (ray executable, GCS port, temp dir).
+
+    With token authentication (Ray >= 2.61 requires it of every cluster; older versions ignore
+    the variables): the cluster, the client server and the bench driver share the token through
+    RAY_AUTH_TOKEN, as a user's shell would (docs/evaluation.md)."""
     pytest.importorskip("ray", reason="the cluster extra (ray[client]) is not installed")
+    import secrets
+    monkeypatch.setenv("RAY_AUTH_MODE", "token")
+    monkeypatch.setenv("RAY_AUTH_TOKEN", secrets.token_hex(16))
     ray = shutil.which("ray", path=str(Path(sys.executable).parent))
     gcs, proxy = free_port(), free_port()
     import tempfile

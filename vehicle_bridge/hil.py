@@ -41,14 +41,23 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def _run_quiet(args: list[str]) -> subprocess.CompletedProcess:
+    """``subprocess.run`` captured; a program that is not installed is a failure (exit 127),
+    not an exception (a minimal image without kmod or iproute2 has no modprobe / ip)."""
+    try:
+        return subprocess.run(args, capture_output=True)
+    except FileNotFoundError:
+        return subprocess.CompletedProcess(args, 127, b"", f"{args[0]}: not installed".encode())
+
+
 def vcan_on_host(channel: str = "vcan0") -> bool:
     """True when ``channel`` exists or can be created here (kernel with vcan, root)."""
-    if subprocess.run(["ip", "link", "show", channel], capture_output=True).returncode == 0:
+    if _run_quiet(["ip", "link", "show", channel]).returncode == 0:
         return True
-    subprocess.run(["modprobe", "vcan"], capture_output=True)
-    ok = subprocess.run(["ip", "link", "add", "dev", channel, "type", "vcan"], capture_output=True).returncode == 0
+    _run_quiet(["modprobe", "vcan"])
+    ok = _run_quiet(["ip", "link", "add", "dev", channel, "type", "vcan"]).returncode == 0
     if ok:
-        subprocess.run(["ip", "link", "set", "up", channel], capture_output=True)
+        _run_quiet(["ip", "link", "set", "up", channel])
     return ok
 
 

@@ -25,7 +25,9 @@ def test_all_variants_match_eager(checkpoint):
     ref = eager.logits(bevs)
     with torch.no_grad():  # and eager equals the plain network on an NCHW float batch
         direct = checkpoint.net(torch.from_numpy(bevs).permute(0, 3, 1, 2).float()).numpy()
-    assert np.array_equal(ref, direct)
+    # to float rounding: the memory layouts differ, and with numpy 2.4 / torch 2.13 the two
+    # convolutions no longer sum in the same order (bit-equal before)
+    np.testing.assert_allclose(ref, direct, rtol=0, atol=1e-6)
     assert DEFAULT_VARIANT in VARIANTS
     for variant in VARIANTS:
         pol = ILPolicy(checkpoint, variant=variant)
