@@ -241,15 +241,17 @@ class ObstacleDetector:
                 qv = np.rint(vb + 1.5 * ny).astype(int)
                 inside = (qu >= 0) & (qu < W) & (qv >= 0) & (qv < H)
                 free = inside & ~blocked[np.clip(qv, 0, H - 1), np.clip(qu, 0, W - 1)]
-                bottom = ok & free & (cosd > self._cos_edge)
-                hidden = np.zeros_like(bottom)
+                down_edge = ok & (cosd > self._cos_edge)
+                bottom = down_edge & free
                 if cls in cfg.hidden_contact_classes:
                     # the object's bottom hidden by the own car's body (a pedestrian right in front
                     # of the bumper: its feet are below the bonnet's line of sight): the edge where
                     # the body hides it, cast onto the ground, stands in for the contact points
-                    own = inside & t.self_mask[np.clip(qv, 0, H - 1), np.clip(qu, 0, W - 1)]
-                    hidden = ok & own & (cosd > self._cos_edge) & ~bottom
-                    bottom |= hidden
+                    # (the body is in ``blocked``, so these are never ``free`` ones)
+                    hidden = down_edge & inside & t.self_mask[np.clip(qv, 0, H - 1), np.clip(qu, 0, W - 1)]
+                    bottom = bottom | hidden
+                else:
+                    hidden = np.zeros_like(bottom)
                 top = ok & free & (cosd < -self._cos_edge)
                 pts, contact, hid = [], [], []
                 if bottom.any():
