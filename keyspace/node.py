@@ -27,7 +27,7 @@ from .errors import AttachmentError, KeyspaceError, MalformedPayloadError, Sessi
 from .keys import DEFAULT_QOS, Attachment, EntityKind, QosProfile, Reliability
 from .ratelimit import RateLimitedLog
 from .session import SessionConfig, close_session, open_session
-from .types import deserialize, msg_class, serialize, typename_of
+from .types import deserialize, prepare, serialize, typename_of
 
 log = logging.getLogger(__name__)
 
@@ -50,7 +50,7 @@ class Publisher:
     """Publishes message objects of one type on one topic."""
 
     def __init__(self, node: "Node", topic: str, typename: str, qos: QosProfile):
-        msg_class(typename)
+        prepare(typename)  # serializers built now, not on the first message
         self.node, self.topic, self.typename, self.qos = node, topic, typename, qos
         self.key = keys.data_key(node.domain_id, topic, typename)
         self.gid = os.urandom(keys.GID_SIZE)
@@ -98,7 +98,7 @@ class Subscription:
 
     def __init__(self, node: "Node", topic: str, typename: str, callback: Callback | None,
                  qos: QosProfile, latest_only: bool):
-        msg_class(typename)
+        prepare(typename)  # serializers built now, not on the first message
         self.node, self.topic, self.typename, self.qos = node, topic, typename, qos
         self.key = keys.data_key(node.domain_id, topic, typename)
         self.callback = callback

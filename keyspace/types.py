@@ -52,6 +52,39 @@ def msg_class(typename: str) -> type:
         raise UnknownTypeError(f"unknown message type {typename!r}") from None
 
 
+def _nested_types(desc: Any, found: set[str]) -> None:
+    """Collect the message type names inside a rosbags field descriptor (NAME, ARRAY and
+    SEQUENCE nodes nest as tuples)."""
+    if isinstance(desc, str):
+        if desc in typestore().fielddefs:
+            found.add(desc)
+    elif isinstance(desc, tuple):
+        for part in desc:
+            _nested_types(part, found)
+
+
+@functools.cache
+def prepare(typename: str) -> type:
+    """Build the CDR (de)serializers of ``typename`` and of every type nested in it now, and
+    return its class (raises :class:`UnknownTypeError`). rosbags generates and compiles them
+    on a type's first use otherwise: on the emulated vcan HIL guest that was 27 % of the
+    bridge's CPU in the episode's first 25 s, while the car started to move (docs/hil.md).
+    Publishers and subscriptions call this when they are declared."""
+    cls = msg_class(typename)
+    store, todo, done = typestore(), [typename], set()
+    while todo:
+        name = todo.pop()
+        if name in done:
+            continue
+        done.add(name)
+        store.get_msgdef(name)
+        nested: set[str] = set()
+        for _, desc in store.fielddefs[name][1]:
+            _nested_types(desc, nested)
+        todo.extend(nested - done)
+    return cls
+
+
 def known_types() -> list[str]:
     """Every message type name the store knows, sorted."""
     return sorted(typestore().fielddefs)
