@@ -2,10 +2,11 @@
 
 controller -> Zenoh -> bridge -> vcan0 -> ECU -> plant/actuation -> twin -> plant/state -> ECU
 -> vcan0 -> bridge -> odom -> controller. On the host: a router, the twin in plant mode under
-``/car`` and the controller (``icoil drive --mode co --ns /car --boxes ground-truth``: the sim
-command but the namespace). The bridge and the ECU run on vcan0: directly where the kernel has
-vcan, otherwise inside a virtme-ng VM (qemu, software emulation) as Zenoh clients of the host's
-router, reached through qemu's user network (docs/hil.md). Exit 0 on a successful park;
+``/car`` and the controller (``icoil drive --mode co --ns /car --boxes ground-truth
+--actuation-delay 0.1``: the sim command but the namespace and the loop's delay). The bridge
+and the ECU run on vcan0: directly where the kernel has vcan, otherwise inside a virtme-ng VM
+(qemu, software emulation) as Zenoh clients of the host's router, reached through qemu's user
+network (docs/hil.md). Exit 0 on a successful park;
 ``--out`` gets the twin's episode record, with a ``hil`` entry added (where, timings, the
 bridge's and the ECU's last diagnostics).
 """
@@ -87,7 +88,9 @@ def guest_script(rw: Path, max_s: float, scale: float = 1.0, can_rates: str = "h
     """The VM's /init work: vcan0, the network, the ECU and the bridge until ``rw/stop``
     appears. No router in the guest: both are Zenoh clients of the host's router, which qemu's
     user network shows the guest at GUEST_HOST_IP (the host's loopback). The guest's stdout
-    does not reach the host: logs go to ``rw``."""
+    does not reach the host: logs go to ``rw``. The waits poll the ready and stop files
+    every 0.5 s and 1 s: each poll forks a ``sleep``, which the emulated CPU pays for while
+    the ECU and the bridge need it."""
     z = ["--zenoh-mode", "client", "--connect", f"tcp/{GUEST_HOST_IP}:{router_port}"]
     cmds = can_endpoint_commands({"ecu": z, "bridge": z}, rw, ("--timeout-scale", str(scale)), odom_rate_hz=20.0,
                                  status_rate_hz=10.0, can_rates=can_rates)
@@ -105,12 +108,12 @@ ECU=$!
 {q(cmds["bridge"])} > {rw}/bridge.log 2>&1 &
 BRIDGE=$!
 n=0
-while {{ [ ! -e {rw}/ecu.ready ] || [ ! -e {rw}/bridge.ready ]; }} && [ ! -e {rw}/stop ] && [ $n -lt 3000 ]; do sleep 0.1; n=$((n+1)); done
+while {{ [ ! -e {rw}/ecu.ready ] || [ ! -e {rw}/bridge.ready ]; }} && [ ! -e {rw}/stop ] && [ $n -lt 600 ]; do sleep 0.5; n=$((n+1)); done
 echo "ready: cpu ticks at uptime $(cut -d' ' -f1 /proc/uptime):"
 for p in $ECU $BRIDGE; do echo "pid $p $(cut -d' ' -f2,14,15 /proc/$p/stat)"; done
 head -1 /proc/stat
 n=0
-while [ ! -e {rw}/stop ] && [ $n -lt {int(max_s * 10)} ]; do sleep 0.1; n=$((n+1)); done
+while [ ! -e {rw}/stop ] && [ $n -lt {int(max_s)} ]; do sleep 1; n=$((n+1)); done
 echo "cpu ticks (utime stime, 1/100 s) at uptime $(cut -d' ' -f1 /proc/uptime):"
 for p in $ECU $BRIDGE; do echo "pid $p $(cut -d' ' -f2,14,15 /proc/$p/stat)"; done
 head -1 /proc/stat
@@ -185,7 +188,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--host-nice", type=int, default=-5, metavar="N",
                    help="run the host's router, twin and controller at this niceness when root "
                         "(default -5: real time against other load; 0 leaves them alone)")
+    p.add_argument("--actuation-delay", type=float, default=0.1, metavar="S",
+                   help="the controller's actuation delay (icoil drive --actuation-delay; default 0.1: "
+                        "the loop answers a state after 50-110 ms and the twin applies it at its next "
+                        "50 ms frame)")
     p.add_argument("--kvm", action="store_true", help="let qemu use KVM (default: software emulation)")
+    p.add_argument("--record", metavar="FILE.mcap",
+                   help="record every topic of the run on the host (icoil record): the twin's truth, "
+                        "the bridge's odometry, the commands, the actuation; for icoil inspect / play")
     p.add_argument("--logs", metavar="DIR", help="keep every process's log here (default: a folder in --cache)")
     p.add_argument("-v", "--verbose", action="count", default=0)
     return p
@@ -274,7 +284,10 @@ def run(args: argparse.Namespace) -> tuple[int, dict | None]:
             raise HILError(f"no {NS}/odom from the bridge reached the host; logs in {run_dir}")
         timings["odom_on_host_s"] = round(time.monotonic() - t0, 1)
         z = ["--connect", router_ep]
-        start("controller", icoil("drive", "--mode", "co", "--ns", NS, "--boxes", "ground-truth", *z))
+        if args.record:
+            start("recorder", icoil("record", str(Path(args.record).resolve()), *z))
+        start("controller", icoil("drive", "--mode", "co", "--ns", NS, "--boxes", "ground-truth",
+                                  "--actuation-delay", str(args.actuation_delay), *z))
         if not _wait_for_node(router_ep, f"{NS}/icoil_co", 120):
             raise HILError(f"the controller did not come up; logs in {run_dir}")
         from keyspace import msgs, topics
@@ -310,6 +323,7 @@ def run(args: argparse.Namespace) -> tuple[int, dict | None]:
         rc = 0 if twin_rc == 0 else 1
     finally:
         _stop(procs.get("controller"))
+        _stop(procs.get("recorder"))  # SIGTERM finalizes the file
         (run_dir / "stop").write_text("stop\n")
         for name in ("bridge", "ecu"):
             _stop(procs.get(name))
