@@ -38,6 +38,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", metavar="PATH",
                    help="IL checkpoint for --mode il (default: the shipped icoil/il/models/default.pt, "
                         "or $ICOIL_IL_MODEL)")
+    p.add_argument("--actuation-delay", type=float, default=0.0, metavar="S",
+                   help="CO: seconds from a state's stamp until the command acts on the car; the MPC "
+                        "starts from the state predicted that far ahead (default 0: sim; the vcan HIL "
+                        "run uses 0.1)")
     p.add_argument("--frames", type=int, metavar="N", help="exit after N frames")
     p.add_argument("--inputs-wait", type=float, default=2.0, metavar="S",
                    help="wait this long for a frame's boxes on the same clock (default 2)")
@@ -48,11 +52,19 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _co_policy(actuation_delay_s: float):
+    from icoil.co.controller import COConfig
+    from icoil.co.node import COPolicy
+    try:
+        return COPolicy(COConfig(actuation_delay_s=actuation_delay_s), prebuild=True)
+    except ValueError as exc:
+        raise SystemExit(f"icoil drive: {exc}") from exc
+
+
 def make_policy(mode: str, model: str | None = None, hsa_config: str | None = None,
-                shield: bool = True):
+                shield: bool = True, actuation_delay_s: float = 0.0):
     if mode == "co":
-        from icoil.co.node import COPolicy
-        return COPolicy(prebuild=True)
+        return _co_policy(actuation_delay_s)
     if mode == "il":
         from icoil.il.errors import ILError
         from icoil.il.node import ILControllerPolicy
@@ -64,9 +76,8 @@ def make_policy(mode: str, model: str | None = None, hsa_config: str | None = No
         from icoil.icoil_policy import ICOILPolicy, load_hsa_config
         from icoil.il.errors import ILError
         try:
-            from icoil.co.node import COPolicy
             from icoil.shield import ShieldConfig
-            return ICOILPolicy(model, hsa=load_hsa_config(hsa_config), co=COPolicy(prebuild=True),
+            return ICOILPolicy(model, hsa=load_hsa_config(hsa_config), co=_co_policy(actuation_delay_s),
                                shield=ShieldConfig() if shield else None)
         except (ILError, FileNotFoundError, ValueError) as exc:
             raise SystemExit(f"icoil drive --mode icoil: {exc}") from exc
@@ -82,7 +93,10 @@ def drive_main(argv: list[str] | None = None) -> int:
     from icoil.controller_node import ControllerNode, ControllerNodeConfig
 
     setup_logging(args)
-    policy = make_policy(args.mode, args.model, args.hsa_config, shield=not args.no_shield)
+    if args.actuation_delay and args.mode == "il":
+        raise SystemExit("icoil drive: --actuation-delay applies to CO (--mode co or icoil), not to --mode il")
+    policy = make_policy(args.mode, args.model, args.hsa_config, shield=not args.no_shield,
+                         actuation_delay_s=args.actuation_delay)
     cfg = ControllerNodeConfig(namespace=args.ns, boxes=args.boxes, inputs_wait_s=args.inputs_wait)
     with Node(f"icoil_{args.mode}", args.ns, config=session_config(args)) as node:
         ctl = ControllerNode(node, policy, cfg)

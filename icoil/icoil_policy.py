@@ -106,6 +106,7 @@ class ICOILPolicy:
                 use_il, self.shielded = False, self.shielded + 1
                 note = f" (shield: IL's command would leave {verdict.clearance_m * 100:+.1f} cm)"
         chosen = d_il if use_il else d_co
+        self.co.controller.record_sent(frame.stamp_ns, chosen.command)  # CO predicts from what went out
         f = lambda v: float(v) if v is not None and math.isfinite(v) else 0.0  # noqa: E731
         return Decision(
             command=chosen.command, mode=MODE_IL if use_il else MODE_CO,

@@ -8,6 +8,7 @@ braking command; nothing here raises on bad data in the loop.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import logging
 import math
@@ -18,6 +19,7 @@ from icoil.co.errors import PlanningError
 from icoil.co.geometry import Box, Footprint, LotBounds, Pose2D
 from icoil.co.lowlevel import BRAKE, HOLD, Command, LowLevelConfig, to_command
 from icoil.co.mpc import MPC, MPCConfig
+from icoil.co.plant import BicyclePlant, PlantConfig
 from icoil.co.planner import PlannerConfig, ReferencePath, needs_replan, plan_path
 from icoil.co.tracking import TrackingConfig, project, reference, remaining_m
 
@@ -56,6 +58,16 @@ class COConfig:
     stuck_replan_ns: int = 2_000_000_000
     # when no path clears every box, plan around those within this distance only
     near_boxes_m: float = 1.2
+    # Actuation delay (s): from the state's stamp until a command computed from it acts on the
+    # car. With d > 0 the MPC starts from the state predicted d ahead under the commands
+    # already sent (the shared powertrain model, icoil.co.plant), as delay-compensated MPC
+    # does. 0 in sim, where the command acts at the next frame; the vcan HIL loop needs about
+    # two 50 ms frames (docs/co.md "Actuation delay").
+    actuation_delay_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.actuation_delay_s) and 0.0 <= self.actuation_delay_s <= 1.0):
+            raise ValueError(f"actuation_delay_s must lie in [0, 1] s, not {self.actuation_delay_s}")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -83,6 +95,7 @@ class COController:
     def __init__(self, cfg: COConfig = COConfig()):
         self.cfg = cfg
         self.mpc = MPC(cfg.mpc, cfg.footprint)
+        self._plant_cfg = PlantConfig(WHEELBASE_M=cfg.footprint.WHEELBASE_M)
         self.path: ReferencePath | None = None
         self.segment = 0
         self._idx = 0
@@ -92,12 +105,54 @@ class COController:
         self.replans = 0
         self._delta_cmd = 0.0
         self._moving_ns: int | None = None
+        self._sent: collections.deque[tuple[int, Command]] = collections.deque()
 
     def reset(self) -> None:
         self.path, self.segment, self._idx, self._task = None, 0, 0, None
         self._last_plan_ns, self._failures, self.replans = None, 0, 0
         self._moving_ns = None
+        self._sent.clear()
         self.mpc.reset()
+
+    def record_sent(self, stamp_ns: int, command: Command) -> None:
+        """The command that actually went out for ``stamp_ns`` (iCOIL sends IL's in IL mode);
+        ``step`` records its own, this replaces it. Only used with an actuation delay."""
+        if self._delay_ns <= 0:
+            return
+        if self._sent and self._sent[-1][0] == stamp_ns:
+            self._sent.pop()
+        if not self._sent or stamp_ns > self._sent[-1][0]:
+            self._sent.append((stamp_ns, command))
+
+    @property
+    def _delay_ns(self) -> int:
+        return int(round(self.cfg.actuation_delay_s * 1e9))
+
+    def predict(self, now_ns: int, x: float, y: float, yaw: float, v: float, delta: float) -> tuple:
+        """The state ``actuation_delay_s`` after ``now_ns``: the commands already sent act in
+        turn, each from its stamp + the delay (the car brakes before the first). The shared
+        powertrain model (gear rule, pedal rates, servo rate) integrates it."""
+        d_ns = self._delay_ns
+        end = now_ns + d_ns
+        plant = BicyclePlant(x, y, yaw, self._plant_cfg)
+        plant.v, plant.delta = v, delta
+        acts = [(s + d_ns, c) for s, c in self._sent if s < now_ns]  # when each acts, in order
+        acting = BRAKE
+        for t_act, c in acts:
+            if t_act <= now_ns:
+                acting = c
+        if abs(v) > plant.cfg.GEAR_SWITCH_SPEED_MPS:
+            plant.gear = 1 if v > 0 else -1
+        else:
+            plant.gear = -1 if acting.reverse else 1
+        t = now_ns
+        for t_act, c in acts:
+            if now_ns < t_act < end:
+                plant.step(acting, (t_act - t) / 1e9)
+                t, acting = t_act, c
+        if end > t:
+            plant.step(acting, (end - t) / 1e9)
+        return plant.x, plant.y, plant.yaw, plant.v, plant.delta
 
     def _plan(self, now_ns: int, pose: Pose2D, boxes, task: ParkingTask, freeze_dynamic: bool = False) -> bool:
         self._last_plan_ns = now_ns
@@ -127,6 +182,14 @@ class COController:
         return True
 
     def step(self, now_ns: int, ego, boxes: list[Box], task: ParkingTask) -> tuple[Command, COStatus]:
+        cmd, status = self._step(now_ns, ego, boxes, task)
+        if self._delay_ns > 0:
+            self.record_sent(now_ns, cmd)
+            while len(self._sent) > 1 and self._sent[1][0] + self._delay_ns <= now_ns:
+                self._sent.popleft()  # acting before now: the older one never acts again
+        return cmd, status
+
+    def _step(self, now_ns: int, ego, boxes: list[Box], task: ParkingTask) -> tuple[Command, COStatus]:
         cfg = self.cfg
         x, y, yaw, v = (float(e) for e in ego[:4])
         delta = ego[4] if len(ego) > 4 and ego[4] is not None else self._delta_cmd
@@ -169,6 +232,8 @@ class COController:
             self._idx = 0
             self.mpc.reset()
             seg = self.path.segments[self.segment]
+        if self._delay_ns > 0:  # where the car will be when this command acts
+            x, y, yaw, v, delta = self.predict(now_ns, x, y, yaw, v, float(delta))
         self._idx = project(seg, x, y, self._idx, cfg.tracking.window)
         ref = reference(seg, self._idx, cfg.mpc.horizon, cfg.mpc.dt_s, cfg.tracking)
         res = self.mpc.solve(np.array([x, y, yaw, v, float(delta)]), ref, boxes, task.lot, seg.direction)

@@ -1,8 +1,9 @@
 """A pure-numpy plant: the shared powertrain model + kinematic bicycle at the control rate.
 
-TEST DOUBLE of the twin (which implements the same model in PyBullet). Used by tests and
-benchmarks so that CO can be exercised closed loop without the twin. Integrates at
-``physics_hz`` (240 Hz) inside each ``step(command, dt)``.
+A test double of the twin (which implements the same model in PyBullet), used by tests and
+benchmarks so that CO can be exercised closed loop without the twin, and CO's predictor of
+where the car will be when a delayed command acts (``COConfig.actuation_delay_s``).
+Integrates at ``physics_hz`` (240 Hz) inside each ``step(command, dt)``.
 """
 
 from __future__ import annotations

@@ -1,12 +1,14 @@
 """Closed loop on the numpy plant (a test double of the twin): CO parks in slot 5."""
 
+import collections
 import math
 
 import pytest
 
-from icoil.co.controller import COController, ParkingTask
+from icoil.co.controller import COConfig, COController, ParkingTask
 from icoil.co.geometry import Box, Footprint, boxes_to_rows, footprint_clearance, wall_clearance
 from icoil.co.lot import LOT, parked_car, slot_goal
+from icoil.co.lowlevel import BRAKE, Command
 from icoil.co.plant import BicyclePlant
 
 FP = Footprint()
@@ -80,3 +82,63 @@ def test_parks_from_a_start_4_cm_off_the_goals_neighbour():
     plant, st, worst, goal = run(start, lambda t: boxes)
     assert st.phase == "parked", st
     assert worst > 0.0
+
+
+def run_delayed(start, frames, delay_s, max_s=40.0):
+    """The plant applies each command ``frames`` control periods late (the vcan HIL loop:
+    controller -> Zenoh -> emulated guest -> CAN -> ECU -> twin frame)."""
+    task = ParkingTask(goal=slot_goal(5), lot=LOT)
+    ctl, plant = COController(COConfig(actuation_delay_s=delay_s)), BicyclePlant(*start)
+    queue = collections.deque([BRAKE] * frames)
+    worst, st = math.inf, None
+    for i in range(int(max_s / 0.05)):
+        cmd, st = ctl.step(i * 50_000_000, plant.state, BOXES, task)
+        queue.append(cmd)
+        plant.step(queue.popleft(), 0.05)
+        worst = min(worst, float(footprint_clearance(FP, plant.x, plant.y, plant.yaw, boxes_to_rows(BOXES))),
+                    float(wall_clearance(FP, plant.x, plant.y, plant.yaw, LOT)))
+        if st.phase == "parked":
+            break
+    return plant, st, worst, task.goal
+
+
+@pytest.mark.parametrize("start", [(-1.8, 1.1, 0.1), (-1.2, 1.25, 0.26)])
+def test_a_two_frame_actuation_delay_is_compensated(start):
+    """Commands acting 100 ms late: without compensation CO never settles (it overshoots the
+    goal and corrects back and forth until the timeout, closer to the cars than it plans);
+    predicting the state 0.1 s ahead under the commands in flight, it parks as without delay."""
+    plant, st, worst, goal = run_delayed(start, 2, 0.0)
+    assert st.phase != "parked" and worst < 0.05
+    plant, st, worst, goal = run_delayed(start, 2, 0.1)
+    assert st.phase == "parked", st
+    assert math.hypot(plant.x - goal.x, plant.y - goal.y) < 0.03
+    assert worst > 0.07
+
+
+def test_the_delay_compensation_tolerates_a_frame_of_mismatch():
+    """The loop's delay varies with the host's load: one frame more or less than assumed
+    still parks (measured: 0.3-1.8 cm from the goal, clearance 7.7-8.7 cm)."""
+    for frames, delay_s in ((3, 0.1), (1, 0.1), (2, 0.05)):
+        plant, st, worst, goal = run_delayed((-0.8, 0.8, -0.2), frames, delay_s)
+        assert st.phase == "parked", (frames, delay_s, st)
+        assert worst > 0.06
+
+
+def test_predict_integrates_the_commands_in_flight():
+    """From a state at 0.5 m/s straight ahead: with no delay the state is unchanged; with 0.1 s
+    the car rolls on under the command sent 0.1 s ago (throttle 0.5: holds 0.5 m/s) until the
+    brake sent 0.05 s ago acts (3 m/s^2 x 0.05 s)."""
+    ctl = COController(COConfig(actuation_delay_s=0.1))
+    ctl.record_sent(0, Command(throttle=0.5))
+    ctl.record_sent(50_000_000, Command(brake=1.0))
+    x, y, yaw, v, delta = ctl.predict(100_000_000, 0.0, 0.0, 0.0, 0.5, 0.0)
+    assert v == pytest.approx(0.5 - 3.0 * 0.05, abs=0.01)
+    assert x == pytest.approx(0.5 * 0.05 + (0.5 + v) / 2 * 0.05, abs=0.003)
+    assert y == pytest.approx(0.0) and yaw == pytest.approx(0.0)
+    assert COController().predict(0, 1.0, 2.0, 0.3, 0.5, 0.1) == pytest.approx((1.0, 2.0, 0.3, 0.5, 0.1))
+
+
+@pytest.mark.parametrize("bad", [-0.1, math.nan, 2.0])
+def test_an_impossible_actuation_delay_is_refused(bad):
+    with pytest.raises(ValueError, match="actuation_delay_s"):
+        COConfig(actuation_delay_s=bad)
