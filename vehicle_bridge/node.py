@@ -170,7 +170,9 @@ class BridgeNode:
         self.watch = (PublisherWatch(node.session, node.domain_id, self.cmd_topic, self._on_publishers)
                       if cfg.watch_liveliness else None)
         sub = node.create_subscription
-        self.s_cmd = sub(self.cmd_topic, topics.CONTROL_CMD.typename, self._on_command)
+        # the newest command only: a bridge that falls behind must not work through a backlog
+        # of old commands (each one also ticks the CAN loop)
+        self.s_cmd = sub(self.cmd_topic, topics.CONTROL_CMD.typename, self._on_command, latest_only=True)
         self.s_enable = sub(topics.CONTROL_ENABLE.resolve(ns), topics.CONTROL_ENABLE.typename, self._on_enable)
         self.s_pose = sub(INITIAL_POSE.resolve(ns), INITIAL_POSE.typename, self._on_initial_pose)
         self._next: dict[str, float] = {}

@@ -76,8 +76,13 @@ class KeyspacePlant(Plant):
                  republish_s: float = 0.05, stale_after_s: float = 0.5) -> None:
         self.config = config or PowertrainConfig()
         self._pub = node.create_publisher(PLANT_ACTUATION.resolve(namespace), PLANT_ACTUATION.typename)
-        self._sub = node.create_subscription(PLANT_STATE.resolve(namespace), PLANT_STATE.typename, self._on_state)
-        self._sub_imu = node.create_subscription(PLANT_IMU.resolve(namespace), PLANT_IMU.typename, self._on_imu)
+        # Newest sample only: on a slow ECU (the emulated HIL guest) a callback per sample fell
+        # behind and the ECU reported the twin's speed 4 s late, so the bridge's odometry stood
+        # while the car drove (docs/hil.md). Older states are worth nothing to the plant.
+        self._sub = node.create_subscription(PLANT_STATE.resolve(namespace), PLANT_STATE.typename, self._on_state,
+                                             latest_only=True)
+        self._sub_imu = node.create_subscription(PLANT_IMU.resolve(namespace), PLANT_IMU.typename, self._on_imu,
+                                                 latest_only=True)
         self._lock = threading.Lock()
         self._republish_ns = int(republish_s * 1e9)
         self._stale_ns = int(stale_after_s * 1e9)
@@ -92,7 +97,7 @@ class KeyspacePlant(Plant):
         self._current = self.config.IDLE_CURRENT_A
         self._soc = 1.0
         self._hand_brake = False
-        self.on_new_state = None   # optional callable(), run (Zenoh thread) after each new state
+        self.on_new_state = None   # optional callable(), run (the subscription's thread) after each new state
         self.published = 0
         self.states = 0
         self.imu_samples = 0

@@ -127,10 +127,10 @@ def test_the_ecu_reports_the_twins_gyro_and_falls_back_to_the_bicycle(zenoh_conf
             time.sleep(0.02)
         bicycle = 0.5 * math.tan(0.3) / 0.325
         assert plant.state().yaw_rate_radps == pytest.approx(bicycle, rel=1e-6)
-        for z in (0.42, float("nan")):
-            imu.publish(_imu(z))
+        imu.publish(_imu(0.42))
         while plant.imu_samples < 1 and time.monotonic() < deadline:
             time.sleep(0.02)
+        imu.publish(_imu(float("nan")))  # after the good one: the ECU takes the newest sample only
         time.sleep(0.1)
         st = plant.state()
         assert plant.imu_samples == 1 and st.yaw_rate_radps == pytest.approx(0.42)
