@@ -37,8 +37,13 @@ class OdometryIntegrator:
 
     def update(self, now_ns: int, speed_mps: float, yaw_rate_radps: float) -> Pose2D:
         """Advance to ``now_ns`` with the speed/yaw rate of this sample (held since the last).
-        A gap longer than ``max_dt_s`` is counted and integrated over ``max_dt_s`` only."""
-        if self._last_ns is not None and now_ns > self._last_ns:
+        A gap longer than ``max_dt_s`` is counted and integrated over ``max_dt_s`` only. A
+        sample stamped at or before the last one adds nothing and does not move the clock
+        back: before, it did, and the interval up to the later stamp was integrated twice (a
+        stalled HIL bridge turned 17-20 deg too far at such steps, docs/hil.md)."""
+        if self._last_ns is not None and now_ns <= self._last_ns:
+            return Pose2D(self.x_m, self.y_m, self.yaw_rad)
+        if self._last_ns is not None:
             dt_ns = now_ns - self._last_ns
             if dt_ns > self._max_dt_ns:
                 self.gaps += 1

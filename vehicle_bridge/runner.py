@@ -1,7 +1,7 @@
 """Runners: drive a pure core (bridge or ECU) with a real python-can bus and a clock.
 
 One thread per runner runs a plain recv loop: receive until the core's next deadline, feed
-frames in, ``tick`` at the deadline, send what it returns. Calls from other threads go through
+every queued frame in, ``tick`` at the deadline, send what it returns. Calls from other threads go through
 ``call`` under a lock. The lifetime is bounded (``stop()``, the context manager, or
 ``max_lifetime_s``); on exit the port sends the core's safe frames, then shuts the bus.
 A bug in the core is logged and counted, never kills the loop silently; after
@@ -21,7 +21,12 @@ from .bus import BusConfig, CanPort
 log = logging.getLogger(__name__)
 
 MAX_WAIT_S = 0.05
-MAX_FRAME_AGE_NS = 1_000_000_000
+# frames read before a tick: a loop that wakes late reads what queued up meanwhile before it
+# checks timeouts (before, one frame per tick: after a stall the ECU judged the command stale
+# from the oldest queued DRIVE_CMD while newer ones waited behind it, docs/hil.md)
+MAX_DRAIN = 64
+# a receive timestamp older than this is taken for another clock's (hardware timestamps)
+MAX_FRAME_AGE_NS = 10_000_000_000
 
 
 class CoreRunner:
@@ -45,6 +50,7 @@ class CoreRunner:
         self._name = name
         self.port: CanPort | None = None
         self.loop_errors = 0
+        self._last_frame_ns: int | None = None
 
     def __enter__(self) -> "CoreRunner":
         return self.start()
@@ -105,10 +111,17 @@ class CoreRunner:
         """When the frame was on the bus, on the runner's clock: now minus the age given by
         its receive timestamp (SocketCAN: the kernel's; virtual: the sender's), so a loop that
         wakes late still stamps odometry and RX checks with the bus time. An implausible
-        timestamp (negative or over MAX_FRAME_AGE_S old) falls back to now."""
+        timestamp (negative or over MAX_FRAME_AGE_NS old) falls back to now. Frame times never
+        go back: a frame is never earlier than the one before it. (With a 1 s limit, a bridge
+        stalled over a second stamped the oldest queued frames "now" and the next ones back in
+        time, and its odometry counted the gap twice.)"""
         now = self._clock()
         age_ns = time.time_ns() - int(msg.timestamp * 1e9)
-        return now - age_ns if 0 <= age_ns <= MAX_FRAME_AGE_NS else now
+        t = now - age_ns if 0 <= age_ns <= MAX_FRAME_AGE_NS else now
+        if self._last_frame_ns is not None:
+            t = max(t, self._last_frame_ns)
+        self._last_frame_ns = t
+        return t
 
     def _run(self) -> None:
         port = self.port
@@ -125,9 +138,12 @@ class CoreRunner:
                     msg = port.recv(min(max(0.0, (deadline - now) / 1e9), MAX_WAIT_S))
                     try:
                         with self._lock:
-                            if msg is not None:
+                            drained = 0
+                            while msg is not None:
                                 self.core.on_can_frame(self._frame_time_ns(msg), msg.arbitration_id,
                                                        bytes(msg.data))
+                                drained += 1
+                                msg = port.recv(0.0) if drained < MAX_DRAIN else None
                             now = self._clock()
                             if now >= self.core.next_deadline_ns():
                                 for frame in self.core.tick(now):

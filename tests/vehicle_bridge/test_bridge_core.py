@@ -165,3 +165,18 @@ def test_stop_frame_is_sent_at_the_stale_deadline_not_the_next_period():
     bridge.on_command(now, 0.3, 0.0, 0.0)
     deadline = bridge.next_deadline_ns()
     assert deadline <= now + int(bridge.config.gate.cmd_timeout_s * 1e9) + 1
+
+
+def test_odometry_never_counts_an_interval_twice():
+    """A sample stamped before the last one (a late loop's frames, stamped out of order) adds
+    nothing and leaves the clock where it was; before, it moved the clock back and the next
+    sample integrated the same interval again."""
+    from vehicle_bridge.odometry import OdometryIntegrator
+
+    odo = OdometryIntegrator(max_dt_s=1.5)
+    odo.update(0, 1.0, 0.0)
+    odo.update(1_000_000_000, 1.0, 0.0)          # 1 s at 1 m/s
+    odo.update(500_000_000, 1.0, 0.0)            # out of order: ignored
+    pose = odo.update(1_100_000_000, 1.0, 0.0)   # 0.1 s more, not 0.6 s
+    assert pose.x_m == pytest.approx(1.1)
+    assert odo.distance_m == pytest.approx(1.1)

@@ -161,3 +161,62 @@ def test_hil_virtual_bus_closed_loop(channel):
         assert wait_for(lambda: not ecu.core.safety.engaged)
         diag = br.diagnostics()
         assert diag["bad_checksum"] == 0 and diag["counter_jumps"] == 0 and diag["loop_errors"] == 0
+
+
+def test_frame_times_follow_the_bus_and_never_go_back():
+    """A loop that wakes 2 s late stamps a queued frame with its bus time (2 s ago), not now;
+    a frame whose timestamp is implausible (from the future) is stamped now, and a frame after
+    it is never stamped earlier (the odometry would count the interval twice)."""
+    from types import SimpleNamespace
+
+    from vehicle_bridge.runner import CoreRunner
+
+    clock = [50_000_000_000]
+    runner = CoreRunner(BridgeCore(), BusConfig(interface="virtual", channel="unused"), tx_ids=[],
+                        clock=lambda: clock[0])
+    at = lambda age_s: SimpleNamespace(timestamp=time.time() - age_s)  # noqa: E731
+    assert runner._frame_time_ns(at(2.0)) == pytest.approx(clock[0] - 2e9, abs=5e7)
+    clock[0] += 10_000_000
+    assert runner._frame_time_ns(at(-5.0)) == clock[0]      # from the future: now
+    assert runner._frame_time_ns(at(0.5)) == clock[0]       # not before the frame above
+    clock[0] += 1_000_000_000
+    assert runner._frame_time_ns(at(0.0)) == pytest.approx(clock[0], abs=5e7)
+
+
+def test_a_late_loop_reads_every_queued_frame_before_it_ticks(channel):
+    """Five frames queue while the loop is held up (here: its lock held for 0.2 s); the first
+    tick after it has seen all five, so its timeout checks judge the newest frame, not the
+    oldest (the ECU disengaged on a stale command with fresh ones queued behind it)."""
+    from vehicle_bridge.runner import CoreRunner
+
+    class Core:
+        def __init__(self):
+            self.seen, self.ticks, self.next_ns = 0, [], 0
+
+        def on_can_frame(self, now_ns, can_id, data):
+            self.seen += 1
+
+        def next_deadline_ns(self):
+            return self.next_ns
+
+        def tick(self, now_ns):
+            self.ticks.append(self.seen)
+            self.next_ns = now_ns + 5_000_000
+            return []
+
+    core = Core()
+    with can.Bus(interface="virtual", channel=channel) as sender, \
+            CoreRunner(core, BusConfig(interface="virtual", channel=channel), tx_ids=[]) as runner:
+        time.sleep(0.1)
+        with runner._lock:
+            for i in range(5):
+                sender.send(can.Message(arbitration_id=0x100 + i, data=bytes(8), is_extended_id=False))
+            time.sleep(0.2)
+        deadline = time.monotonic() + 2.0
+        while core.seen < 5 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.05)
+        with runner._lock:
+            ticks = list(core.ticks)
+    assert core.seen == 5
+    assert [n for n in ticks if n > 0][0] == 5, ticks
