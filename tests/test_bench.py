@@ -22,8 +22,10 @@ def check_outputs(out: Path, episodes: int) -> dict:
     cell = res["co"]["easy"]
     assert cell["episodes"] == episodes and cell["success_rate"] == 1.0 and cell["collisions"] == 0
     assert cell["parking_time_s"]["min"] > 0 and cell["co_hz"] > 0
+    assert 0 < cell["latency_ms"]["p50"] <= cell["latency_ms"]["max"]  # the lockstep twin measured it
     assert "| co |" in (out / "table.md").read_text()
     eps = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    assert all(e["command_latency_ms"]["p50"] > 0 for e in eps)
     assert sorted(e["seed"] for e in eps) == sorted(range(1000, 1000 + episodes))
     assert all(e["method"] == "co" and e["outcome"] == "success" and e["collisions"] == [] for e in eps)
     return res

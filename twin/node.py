@@ -25,7 +25,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -311,7 +311,11 @@ class TwinNode:
             self.p_episode.publish(self._episode_status(status, sim.sim_time_ns), sim.sim_time_ns)
             time.sleep(0.02)
         self.p_diag.publish(self._diagnostics(sim.sim_time_ns), sim.sim_time_ns)
-        return sim.episode_record()
+        record = sim.episode_record()
+        lat = self._latency_fields()
+        if lat:
+            record = replace(record, command_latency_ms=(lat["latency_p50_ms"], lat["latency_max_ms"]))
+        return record
 
 
 def camera_info(cam: CameraFrame, stamp: int, frame_id: str):

@@ -7,7 +7,8 @@ success), ``final_pose_error`` ({"position_m", "heading_deg"}: base_link against
 pose at the end), ``sim_time_s``, ``start_kind``, ``start_pose`` ([x, y, yaw]),
 ``goal_slot``, ``goal_pose`` ([x, y, yaw]), ``n_static``, ``n_moving``, ``n_obstacles``,
 ``collisions`` ([{"object_id", "kind"}]), ``invalid_commands``, ``stale_command_frames``,
-``trajectory_hash`` (sha256 hex).
+``trajectory_hash`` (sha256 hex), ``command_latency_ms`` ({"p50", "max"}: lockstep, the wall
+time from a frame on the wire to the command answering it; None otherwise).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ __all__ = ["EpisodeRecord", "RECORD_KEYS"]
 
 RECORD_KEYS = ("seed", "level", "outcome", "parking_time_s", "final_pose_error", "sim_time_s", "start_kind",
                "start_pose", "goal_slot", "goal_pose", "n_static", "n_moving", "n_obstacles", "collisions",
-               "invalid_commands", "stale_command_frames", "trajectory_hash")
+               "invalid_commands", "stale_command_frames", "trajectory_hash", "command_latency_ms")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -43,6 +44,7 @@ class EpisodeRecord:
     invalid_commands: int = 0
     stale_command_frames: int = 0
     trajectory_hash: str = ""
+    command_latency_ms: tuple[float, float] | None = None   # (p50, max), lockstep only
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict with the keys in RECORD_KEYS."""
@@ -64,4 +66,6 @@ class EpisodeRecord:
             "invalid_commands": self.invalid_commands,
             "stale_command_frames": self.stale_command_frames,
             "trajectory_hash": self.trajectory_hash,
+            "command_latency_ms": None if self.command_latency_ms is None else
+            {"p50": self.command_latency_ms[0], "max": self.command_latency_ms[1]},
         }

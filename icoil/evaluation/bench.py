@@ -9,6 +9,7 @@ use seeds below 1000, so no evaluation episode was ever seen by either.
 
 from __future__ import annotations
 
+import statistics
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import replace
 from pathlib import Path
@@ -91,6 +92,7 @@ def aggregate(results: list[ChunkResult]) -> dict:
             il = [s["il_mean_s"] for s in c["stats"] if s.get("il_mean_s")]
             co = [s["co_mean_s"] for s in c["stats"] if s.get("co_mean_s")]
             share = [s["mode_share"] for s in c["stats"]]
+            lat = [x["command_latency_ms"] for x in recs if x.get("command_latency_ms")]
             n = len(recs)
             out.setdefault(method, {})[level] = {
                 "episodes": n,
@@ -102,6 +104,9 @@ def aggregate(results: list[ChunkResult]) -> dict:
                 "il_hz": 1.0 / (sum(il) / len(il)) if il else None,
                 "co_hz": 1.0 / (sum(co) / len(co)) if co else None,
                 "mode_share": {k: sum(s[k] for s in share) / len(share) for k in ("il", "co")} if share else None,
+                # the twin's measured command latency: median of the episodes' p50s, and the max
+                "latency_ms": {"p50": float(statistics.median(x["p50"] for x in lat)),
+                               "max": max(x["max"] for x in lat)} if lat else None,
                 "failed_seeds": sorted(x["seed"] for x in recs if x["outcome"] != "success"),
                 "errors": c["errors"],
             }
@@ -117,15 +122,19 @@ def table_md(res: dict, meta: dict) -> str:
             continue
         lines += [f"## {level.capitalize()} task", "",
                   "| method | average (s) | max (s) | min (s) | success ratio | collisions | timeouts | "
-                  "episodes | IL share | IL Hz | CO Hz |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "episodes | IL share | IL Hz | CO Hz | latency p50 / max (ms) |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for m, c in rows:
-            pt, ms = c["parking_time_s"], c["mode_share"] or {}
+            pt, ms, lat = c["parking_time_s"], c["mode_share"] or {}, c.get("latency_ms") or {}
             lines.append(f"| {m} | {f(pt['mean'], '.2f')} | {f(pt['max'], '.2f')} | {f(pt['min'], '.2f')} | "
                          f"{f(c['success_rate'], '.0%')} | {c['collisions']} | {c['timeouts']} | {c['episodes']} | "
-                         f"{f(ms.get('il'), '.0%')} | {f(c['il_hz'], '.0f')} | {f(c['co_hz'], '.0f')} |")
+                         f"{f(ms.get('il'), '.0%')} | {f(c['il_hz'], '.0f')} | {f(c['co_hz'], '.0f')} | "
+                         f"{f(lat.get('p50'), '.0f')} / {f(lat.get('max'), '.0f')} |")
         lines.append("")
-    lines.append("Parking time is sim seconds over successful episodes. The paper (CARLA, full-size car): "
-                 "iCOIL 94/91/92 %, IL 72/36/33 % on easy/normal/hard; IL 75 Hz, CO 18 Hz.")
+    lines.append("Parking time is sim seconds over successful episodes. Latency: the twin's measured wall time "
+                 "from a frame on the wire to the command answering it (perception + controller; the command "
+                 "acts that much later in sim time), median of the episodes' p50 and the largest. The paper "
+                 "(CARLA, full-size car): iCOIL 94/91/92 %, IL 72/36/33 % on easy/normal/hard; IL 75 Hz, CO 18 Hz.")
     return "\n".join(lines) + "\n"
 
 

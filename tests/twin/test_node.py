@@ -89,12 +89,14 @@ def test_measured_latency_starts_when_the_frame_is_on_the_wire(zenoh_config, mon
         orig(self, status)
         publish_ns.append(time.perf_counter_ns() - t0)
     monkeypatch.setattr(TwinNode, "publish_frame", timed)
-    _, twin, _ = run(zenoh_config, drive, timeout_s=0.5, latency="measured", cameras=True)
+    record, twin, _ = run(zenoh_config, drive, timeout_s=0.5, latency="measured", cameras=True)
     assert len(twin.latencies_ns) >= 10
     # the controller answers the odometry, published last, in well under a rendered frame
     assert np.median(twin.latencies_ns) < np.median(publish_ns), (np.median(twin.latencies_ns), np.median(publish_ns))
     fields = twin._latency_fields()
     assert 0 <= fields["latency_p50_ms"] <= fields["latency_max_ms"]
+    assert record.command_latency_ms == (fields["latency_p50_ms"], fields["latency_max_ms"])  # in the record
+    assert record.to_dict()["command_latency_ms"] == {"p50": fields["latency_p50_ms"], "max": fields["latency_max_ms"]}
 
 
 def _final_xy(record):
