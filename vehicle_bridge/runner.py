@@ -1,8 +1,8 @@
 """Runners: drive a pure core (bridge or ECU) with a real python-can bus and a clock.
 
 One thread per runner runs a plain recv loop: receive until the core's next deadline, feed
-every queued frame in, ``tick`` at the deadline, send what it returns. Calls from other threads go through
-``call`` under a lock. The lifetime is bounded (``stop()``, the context manager, or
+every queued frame in, ``tick`` at the deadline, send what it returns. Calls from other
+threads go through ``call`` under a lock. The lifetime is bounded (``stop()``, the context manager, or
 ``max_lifetime_s``); on exit the port sends the core's safe frames, then shuts the bus.
 A bug in the core is logged and counted, never kills the loop silently; after
 ``max_loop_errors`` the loop ends, which leaves the car safe.
