@@ -52,15 +52,15 @@ def msg_class(typename: str) -> type:
         raise UnknownTypeError(f"unknown message type {typename!r}") from None
 
 
-def _nested_types(desc: Any, found: set[str]) -> None:
-    """Collect the message type names inside a rosbags field descriptor (NAME, ARRAY and
-    SEQUENCE nodes nest as tuples)."""
+def _nested_types(desc: Any, known: dict, found: set[str]) -> None:
+    """Collect the message type names (keys of ``known``) inside a rosbags field descriptor
+    (NAME, ARRAY and SEQUENCE nodes nest as tuples)."""
     if isinstance(desc, str):
-        if desc in typestore().fielddefs:
+        if desc in known:
             found.add(desc)
     elif isinstance(desc, tuple):
         for part in desc:
-            _nested_types(part, found)
+            _nested_types(part, known, found)
 
 
 @functools.cache
@@ -80,7 +80,7 @@ def prepare(typename: str) -> type:
         store.get_msgdef(name)
         nested: set[str] = set()
         for _, desc in store.fielddefs[name][1]:
-            _nested_types(desc, nested)
+            _nested_types(desc, store.fielddefs, nested)
         todo.extend(nested - done)
     return cls
 

@@ -96,6 +96,7 @@ class COController:
         self.cfg = cfg
         self.mpc = MPC(cfg.mpc, cfg.footprint)
         self._plant_cfg = PlantConfig(WHEELBASE_M=cfg.footprint.WHEELBASE_M)
+        self._delay_ns = int(round(cfg.actuation_delay_s * 1e9))
         self.path: ReferencePath | None = None
         self.segment = 0
         self._idx = 0
@@ -124,34 +125,30 @@ class COController:
         if not self._sent or stamp_ns > self._sent[-1][0]:
             self._sent.append((stamp_ns, command))
 
-    @property
-    def _delay_ns(self) -> int:
-        return int(round(self.cfg.actuation_delay_s * 1e9))
-
     def predict(self, now_ns: int, x: float, y: float, yaw: float, v: float, delta: float) -> tuple:
         """The state ``actuation_delay_s`` after ``now_ns``: the commands already sent act in
         turn, each from its stamp + the delay (the car brakes before the first). The shared
         powertrain model (gear rule, pedal rates, servo rate) integrates it."""
         d_ns = self._delay_ns
-        end = now_ns + d_ns
+        acting, later = BRAKE, []  # the command acting at now_ns; those that act after it, in order
+        for s, c in self._sent:
+            if s < now_ns:
+                if s + d_ns <= now_ns:
+                    acting = c
+                else:
+                    later.append((s + d_ns, c))
         plant = BicyclePlant(x, y, yaw, self._plant_cfg)
         plant.v, plant.delta = v, delta
-        acts = [(s + d_ns, c) for s, c in self._sent if s < now_ns]  # when each acts, in order
-        acting = BRAKE
-        for t_act, c in acts:
-            if t_act <= now_ns:
-                acting = c
         if abs(v) > plant.cfg.GEAR_SWITCH_SPEED_MPS:
             plant.gear = 1 if v > 0 else -1
         else:
             plant.gear = -1 if acting.reverse else 1
         t = now_ns
-        for t_act, c in acts:
-            if now_ns < t_act < end:
-                plant.step(acting, (t_act - t) / 1e9)
-                t, acting = t_act, c
-        if end > t:
-            plant.step(acting, (end - t) / 1e9)
+        for t_act, c in later:  # each acts before now_ns + d_ns (sent before now_ns)
+            plant.step(acting, (t_act - t) / 1e9)
+            t, acting = t_act, c
+        if now_ns + d_ns > t:  # (no delay: nothing to integrate)
+            plant.step(acting, (now_ns + d_ns - t) / 1e9)
         return plant.x, plant.y, plant.yaw, plant.v, plant.delta
 
     def _plan(self, now_ns: int, pose: Pose2D, boxes, task: ParkingTask, freeze_dynamic: bool = False) -> bool:
