@@ -11,7 +11,7 @@ h gets the tracker's predictions as hints, as the node runs it. Latency of g (BE
 (prediction + detection + tracking) per frame, p50 / p99, and the load average (the machine
 is shared: latency figures depend on it).
 
-    .venv/bin/python benchmarks/bench_perception.py [--frames 200] [--levels easy normal hard] [--seed 0]
+    .venv/bin/python benchmarks/bench_perception.py [--frames 1000] [--levels easy normal hard] [--seed 0]
         [--reference DIR]
 
 ``--reference DIR``: DIR holds another version of the package (``DIR/__init__.py``,
@@ -76,6 +76,10 @@ class Scores:
         self.tp_near = self.fp_near = self.fn_near = 0
         self.err_near: list[float] = []
         self.err_all: list[float] = []
+        # within 2 m, per class: object-frames and misses by cause (the nearest same-class box:
+        # none within 0.3 m / heading off by more than 20 deg / centre off, IoU < 0.5)
+        self.near_n: dict[str, int] = {}
+        self.miss: dict[tuple[str, str], int] = {}
 
     def add(self, pose, gt, boxes, classes):
         G = [(g.x_m, g.y_m, g.yaw_rad, g.length_m, g.width_m) for g in gt]
@@ -91,6 +95,21 @@ class Scores:
         self.fn_near += sum(1 for i, n in enumerate(near_t) if n and i not in mt)
         self.fp_near += sum(1 for j, n in enumerate(near_d) if n and j not in md)
         for i, g in enumerate(gt):
+            if not near_t[i]:
+                continue
+            self.near_n[g.kind] = self.near_n.get(g.kind, 0) + 1
+            if i in mt:
+                continue
+            same = [b for b, c in zip(boxes, classes) if c == g.kind]
+            b = min(same, key=lambda b: math.hypot(g.x_m - b[0], g.y_m - b[1]), default=None)
+            if b is None or math.hypot(g.x_m - b[0], g.y_m - b[1]) > 0.3:
+                cause = "not found"
+            elif g.kind != "pedestrian" and abs(math.remainder(b[2] - g.yaw_rad, math.pi)) > math.radians(20):
+                cause = "heading"
+            else:
+                cause = "centre"
+            self.miss[(g.kind, cause)] = self.miss.get((g.kind, cause), 0) + 1
+        for i, g in enumerate(gt):
             d = [math.hypot(g.x_m - b[0], g.y_m - b[1]) for b, c in zip(boxes, classes) if c == g.kind]
             e = min(d, default=math.inf)
             if e <= 0.5:
@@ -103,6 +122,15 @@ class Scores:
                 f"{p(self.tp_near, self.fn_near):.3f} (n={self.tp_near + self.fn_near}) centre error median "
                 f"{np.median(e) if len(e) else float('nan'):.1f} cm p95 {np.percentile(e, 95) if len(e) else float('nan'):.1f} cm"
                 f" | all visible: precision {p(self.tp, self.fp):.3f} recall {p(self.tp, self.fn):.3f} (n={self.tp + self.fn})")
+
+    def misses(self) -> str:
+        """Recall within 2 m per class and what the misses were."""
+        parts = []
+        for kind, n in sorted(self.near_n.items()):
+            m = {c: v for (k, c), v in self.miss.items() if k == kind}
+            causes = ", ".join(f"{c} {v}" for c, v in sorted(m.items())) or "none"
+            parts.append(f"{kind} recall {1 - sum(m.values()) / n:.3f} (n={n}; missed: {causes})")
+        return "            per class within 2 m: " + " | ".join(parts)
 
 
 def load_reference(path: str):
@@ -153,8 +181,10 @@ def run_level(level: str, frames: int, episode_frames: int, seed0: int = 0, refe
         bev_t = None
         while n < frames:
             sim.reset(make_scenario(level, seed))
-            for p in pipes:
-                p.tracker = p.trk_mod.Tracker()
+            for p in pipes:  # one tracker per run, reset per episode as the node's is (ids go on)
+                if p.tracker is None:
+                    p.tracker = p.trk_mod.Tracker()
+                p.tracker.reset()
             for k in range(episode_frames):
                 if n >= frames:
                     break
@@ -187,7 +217,7 @@ def run_level(level: str, frames: int, episode_frames: int, seed0: int = 0, refe
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=200, help="frames per level (default 200)")
+    ap.add_argument("--frames", type=int, default=1000, help="frames per level (default 1000: 20 episodes)")
     ap.add_argument("--episode-frames", type=int, default=50, help="frames per episode before the next seed")
     ap.add_argument("--levels", nargs="+", default=["easy", "normal", "hard"])
     ap.add_argument("--seed", type=int, default=0, help="first scenario seed (default 0; 100 = the held-out check)")
@@ -206,6 +236,7 @@ def main() -> int:
                 print(f" {name}:")
             print(p.raw.line("detector"))
             print(p.tracked.line("tracked"))
+            print(p.tracked.misses())
             print(f"  latency g p50 {np.median(g):.2f} ms p99 {np.percentile(g, 99):.2f} ms | h p50 {np.median(h):.2f} ms "
                   f"p99 {np.percentile(h, 99):.2f} ms | g+h p50 {np.median(g + h):.2f} ms p99 {np.percentile(g + h, 99):.2f} ms")
         print(f"  load average (1 / 5 / 15 min) at the end: {' / '.join(f'{x:.2f}' for x in os.getloadavg())}")
