@@ -62,6 +62,10 @@ class DetectorConfig:
     cell_m: float = 0.025  # clustering grid
     gap_m: float = 0.10  # contact points closer than this join one cluster
     min_points: int = 4  # contact points a cluster needs (8 halves the hard FPs but costs normal recall)
+    # ... when most of its points come from a clean image (floor noise under close_noise) and it
+    # lies within refine.max_range_m: there a 3-point cluster is an object's short edge (a
+    # pedestrian or a car end 1.5-2 m away), not noise
+    min_points_clean: int = 3
     top_margin_m: float = 0.02  # top points are used only when the camera is this much above the top
     edge_angle_deg: float = 60.0  # silhouette normals within this of the world's down (up) are contact (top) edges
     min_blob_px: int = 6  # colour blobs smaller than this (image noise) are dropped
@@ -82,11 +86,17 @@ class DetectorConfig:
     hold_classes: tuple[str, ...] = ("parked_car",)  # static classes whose confirmed tracks are re-measured
     refresh_frames: int = 3  # only every this many frames (staggered by track id); else the track's pose stands
     hold_max_cost: float = 0.08  # ... and only while its last refinement's mean cost per pixel was at most this
+    # overlapping fits of one class (pieces of one object: a split blob, or one seen by two
+    # cameras) keep the one whose silhouette matched its pixels best (mean refinement cost),
+    # not the one with the most points; False: the most points
+    split_by_cost: bool = True
 
     def __post_init__(self) -> None:
-        if self.refresh_frames < 1 or self.hint_gate_m < 0 or self.min_points < 1 or self.cell_m <= 0:
+        if (self.refresh_frames < 1 or self.hint_gate_m < 0 or self.min_points < 1 or self.min_points_clean < 1
+                or self.cell_m <= 0):
             raise ConfigError(f"bad detector config: refresh_frames {self.refresh_frames}, hint_gate_m "
-                              f"{self.hint_gate_m}, min_points {self.min_points}, cell_m {self.cell_m}")
+                              f"{self.hint_gate_m}, min_points {self.min_points} / {self.min_points_clean}, "
+                              f"cell_m {self.cell_m}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -152,6 +162,8 @@ class ObstacleDetector:
         k = self.config.close_px
         self._close = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k)) if k > 1 else None
         self._track_cost: dict[int, float] = {}  # track id -> mean cost of its last refinement
+        self._cost = math.inf  # mean cost of the last _refined() match (inf: not refined)
+        self._noisy: list[bool] = [False] * len(self._tables)  # per camera, this frame's image is noisy
 
     # -- stage 1-2: silhouette points ------------------------------------------------------
     def silhouette_points(self, images: Mapping[str, np.ndarray]
@@ -184,7 +196,9 @@ class ObstacleDetector:
             pairs = [classify(img, cfg.colours, o) for (_, img), o in zip(present, offsets)]
             red_all, yellow_all = np.concatenate([p[0] for p in pairs]), np.concatenate([p[1] for p in pairs])
         row = 0
+        self._noisy = [False] * len(self._tables)
         for (ci, img), (_, noise) in zip(present, stats):
+            self._noisy[ci] = bool(noise >= cfg.close_noise)
             t = self._tables[ci]
             cam = t.cam
             H, W = cam.height_px, cam.width_px
@@ -287,7 +301,7 @@ class ObstacleDetector:
         return out
 
     # -- stage 3: clusters -----------------------------------------------------------------
-    def _clusters(self, pts: np.ndarray) -> list[np.ndarray]:
+    def _clusters(self, pts: np.ndarray, min_points: int) -> list[np.ndarray]:
         """Groups of point indices (connected within ``gap_m``), each with at least
         ``min_points``. The grid is cut to the points' bounding box plus the dilation radius
         (within the full grid): the same components, a fraction of the cells."""
@@ -305,7 +319,7 @@ class ObstacleDetector:
         lab = labels[ij[:, 1], ij[:, 0]]
         order = np.argsort(lab, kind="stable")
         splits = np.flatnonzero(np.diff(lab[order])) + 1
-        return [g for g in np.split(order, splits) if len(g) >= cfg.min_points]
+        return [g for g in np.split(order, splits) if len(g) >= min_points]
 
     # -- stage 4: boxes --------------------------------------------------------------------
     def detect(self, images: Mapping[str, np.ndarray], ego_pose: Pose2D | tuple[float, float, float],
@@ -329,7 +343,12 @@ class ObstacleDetector:
             cp, ck, tp, ch = pts[contact], cams[contact], pts[~contact], hidden[contact]
             if len(cp) == 0:
                 continue
-            groups = self._clusters(cp)
+            cfg = self.config
+            groups = self._clusters(cp, min(cfg.min_points, cfg.min_points_clean))
+            if cfg.min_points_clean < cfg.min_points:
+                # the fewer points only from a clean image (hard-level noise: precision 0.83 -> 0.79)
+                groups = [g for g in groups
+                          if len(g) >= cfg.min_points or not self._noisy[int(np.bincount(ck[g]).argmax())]]
             # top-face points join the cluster whose contact points are nearest (within a box length)
             owner = np.full(len(tp), -1)
             if len(tp) and groups:
@@ -344,6 +363,12 @@ class ObstacleDetector:
                 eye = origins[np.bincount(ck[idx]).argmax()]
                 tops = tp[owner == gi]
                 fit = fit_circle(cp[idx], eye, prior) if prior.round else fit_box(cp[idx], tops, eye, prior)
+                if fit is not None and len(idx) < cfg.min_points and math.hypot(
+                        fit[0] - (cfg.ego.x_min_m + cfg.ego.x_max_m) / 2, fit[1]) > cfg.refine.max_range_m:
+                    # a small cluster beyond the refinement's range is not checked against the
+                    # silhouette: dropped (easy seed 2: a piece of a car end 3 m away, a box 19 cm
+                    # off that also pulled its neighbour's fit 5 cm)
+                    fit = None
                 if fit is not None:
                     counts = np.bincount(np.concatenate([ck[idx], tk[owner == gi]]), minlength=len(origins))
                     starts = []
@@ -358,10 +383,11 @@ class ObstacleDetector:
                     cand.append((len(idx) + len(tops), fit,
                                  [int(c) for c in np.flatnonzero(counts >= self.config.refine.min_points)], starts))
             fits = self._refine_all(cls, prior, cand)
-            fits.sort(key=lambda f: (-f[2], -f[0]))  # silhouette-matched first, then by support
+            # silhouette-matched first, then the best match (split pieces) or the best supported
+            fits.sort(key=lambda f: (-f[2], f[3] if self.config.split_by_cost else 0.0, -f[0]))
             fits = [f[:2] for f in fits]
             kept: list[tuple[int, tuple]] = []
-            for n, fit in fits:  # overlapping boxes of one object (a split cluster): keep the matched, best supported
+            for n, fit in fits:  # overlapping boxes of one object (a split cluster): keep the first in that order
                 if any(math.hypot(fit[0] - k[1][0], fit[1] - k[1][1]) < prior.width_m for k in kept):
                     continue
                 if not prior.round and any(
@@ -379,7 +405,7 @@ class ObstacleDetector:
                                      held=bool(held and held[0])))
         return out
 
-    def _refine_all(self, cls: str, prior: ObjectPrior, cand: list) -> list[tuple[int, tuple, bool]]:
+    def _refine_all(self, cls: str, prior: ObjectPrior, cand: list) -> list[tuple[int, tuple, bool, float]]:
         """Refines the fits of one class (``cand``: support, fit, cameras) nearest first; each
         refinement ignores the pixels where the class's other objects project
         (``RefineConfig.exclude_others``: a neighbour whose blob merges with this one's does
@@ -388,15 +414,17 @@ class ObstacleDetector:
         of one of them, or hidden behind them) is dropped. Fits nearer than
         ``exclude_min_dist_m`` or overlapping are taken for pieces of one object
         (``_separate``), not excluded, and left to the overlap test after refinement.
-        Returns (support, fit, matched: refined or held) per kept fit."""
+        Returns (support, fit, matched: refined or held, mean cost per pixel of the match: the
+        refinement's, a held track's last one, inf when not refined) per kept fit."""
         cfg = self.config
         cx = (cfg.ego.x_min_m + cfg.ego.x_max_m) / 2
         order = sorted(range(len(cand)), key=lambda i: math.hypot(cand[i][1][0] - cx, cand[i][1][1]))
         done: list[tuple] = []
-        out: list[tuple[int, tuple, bool]] = []  # (support, fit, refined or held)
+        out: list[tuple[int, tuple, bool, float]] = []  # (support, fit, refined or held, cost)
         for k, i in enumerate(order):
             n, fit, cams, starts = cand[i]
             fit0 = fit
+            self._cost = math.inf
             if n >= cfg.refine_min_support:
                 rest = [cand[j][1] for j in order[k + 1:]] if cfg.exclude_unrefined else []
                 others = [p[:3] for p in done + rest if self._separate(prior, fit, p)]
@@ -404,7 +432,7 @@ class ObstacleDetector:
                 if fit is None:  # its pixels are those of the objects refined before it
                     continue
             done.append(fit)
-            out.append((n, fit, fit is not fit0))
+            out.append((n, fit, fit is not fit0, self._cost))
         return out
 
     def _separate(self, prior: ObjectPrior, a: tuple, b: tuple) -> bool:
@@ -459,6 +487,7 @@ class ObstacleDetector:
                 and self._track_cost.get(hint[1], math.inf) <= cfg.hold_max_cost):
             # a confirmed static track that matched well when last re-measured: its pose stands
             # for this frame's measurement (no refinement)
+            self._cost = self._track_cost[hint[1]]
             return hint[0][0], hint[0][1], hint[0][2], length, width, True
         out = self._refiner.refine((bx, by, byaw), (length, width, prior.height_m), prior.round, cams,
                                    self._masks[cls], self._labels[cls], seed=None if hint is None else hint[0],
@@ -471,5 +500,6 @@ class ObstacleDetector:
         reach = prior.length_m + max((math.hypot(sx - bx, sy - by) for sx, sy, _ in starts), default=0.0)
         if math.hypot(x - bx, y - by) > reach:  # ran off: keep the fit
             return fit
+        self._cost = cost
         yaw = (yaw + math.pi / 2) % math.pi - math.pi / 2
         return x, y, (0.0 if prior.round else yaw), length, width

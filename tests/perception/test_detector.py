@@ -515,3 +515,84 @@ def test_a_pedestrian_whose_feet_the_bumper_hides_is_still_found(sim, lx, ly):
 
     assert err(DetectorConfig(hidden_contact_classes=())) > 0.3  # visible contact edges only: missed
     assert err(DetectorConfig()) < 0.03
+
+
+def _placed_pedestrian_frame(sim, lx: float, ly: float, noisy: bool):
+    """The twin with the ego placed so that a pedestrian of normal seed 3 stands at (lx, ly)
+    in base_link: (images, pose, the pedestrian's truth, rig)."""
+    import dataclasses
+
+    from twin.scenarios import make_scenario
+
+    sc = make_scenario("normal", 3)
+    sim.reset(sc)
+    ped = next(g for g in sim.objects(include_walls=False) if g.kind == PEDESTRIAN)
+    yaw = 0.4
+    x = ped.x_m - (lx * math.cos(yaw) - ly * math.sin(yaw))
+    y = ped.y_m - (lx * math.sin(yaw) + ly * math.cos(yaw))
+    sim.reset(dataclasses.replace(sc, start_pose=(x, y, yaw), image_noise=noisy))
+    ped = next(g for g in sim.objects(include_walls=False) if g.object_id == ped.object_id)
+    fr = sim.render()
+    return {n: f.rgb for n, f in fr.items()}, pose_of(sim), ped, rig_of(fr)
+
+
+@pytest.mark.parametrize("lx,ly", [(1.7, 0.0), (1.7, -0.4), (1.7, 0.4), (2.1, 0.0)])
+def test_a_far_pedestrian_in_a_clean_image_is_found_from_three_contact_points(sim, lx, ly):
+    """1.3-1.7 m ahead of the bumper a pedestrian's bottom edge is 3 pixels wide: with the
+    4-point cluster minimum it was not detected at all (measured 76 cm to the nearest box or
+    none); in a clean image a 3-point cluster is such an edge, not noise (DetectorConfig
+    .min_points_clean). Measured: within 3.3-5.3 cm."""
+    from icoil.perception.detector import DetectorConfig
+
+    images, pose, ped, rig = _placed_pedestrian_frame(sim, lx, ly, noisy=False)
+
+    def err(cfg):
+        ds = ObstacleDetector(rig, cfg).detect(images, pose)
+        return min((math.hypot(d.x_m - ped.x_m, d.y_m - ped.y_m) for d in ds if d.class_id == PEDESTRIAN),
+                   default=math.inf)
+
+    assert err(DetectorConfig(min_points_clean=4)) > 0.3
+    assert err(DetectorConfig()) < 0.06
+
+
+def test_three_point_clusters_of_a_noisy_image_are_still_dropped(sim):
+    """On noisy images (the hard level's pixel noise) the cluster minimum stays 4 points:
+    there 3-point clusters are mostly noise (measured: hard precision 0.83 -> 0.79 with 3
+    everywhere). The same placements with noise give the same detections either way."""
+    from icoil.perception.detector import DetectorConfig
+
+    for lx, ly in ((1.7, 0.0), (2.1, 0.0)):
+        images, pose, _, rig = _placed_pedestrian_frame(sim, lx, ly, noisy=True)
+        a = ObstacleDetector(rig, DetectorConfig()).detect(images, pose)
+        b = ObstacleDetector(rig, DetectorConfig(min_points_clean=4)).detect(images, pose)
+        assert [(d.class_id, round(d.x_m, 4), round(d.y_m, 4)) for d in a] == \
+            [(d.class_id, round(d.x_m, 4), round(d.y_m, 4)) for d in b]
+
+
+def test_of_the_pieces_of_a_split_parked_car_the_best_matched_is_kept(sim):
+    """Normal seed 1 after 30 frames of the perception bench's drive: the car 1.8 m away at
+    the front and right cameras' seam gives three contact clusters; the one with the most
+    points refines to a pose 29 deg and 8 cm off, the two smaller ones to the right pose.
+    The kept box is now the piece whose silhouette matched best (mean refinement cost), not
+    the best supported (DetectorConfig.split_by_cost). Measured: 0 deg, 2.4 cm (before: 29 deg)."""
+    from icoil.perception.detector import DetectorConfig
+    from twin.scenarios import make_scenario
+
+    sim.reset(make_scenario("normal", 1))
+    for k in range(30):  # benchmarks/bench_perception.py command(k, seed=1): forward, steering sweep
+        sim.set_command(DriveCommand(throttle=0.35, steer=0.6 * math.sin(0.07 * k + 1)))
+        assert sim.step().outcome is None
+    fr = sim.render()
+    pose = pose_of(sim)
+    car = min((g for g in sim.objects(include_walls=False) if g.kind == "parked_car"),
+              key=lambda g: math.hypot(g.x_m - 0.75, g.y_m + 0.49))
+    images, rig = {n: f.rgb for n, f in fr.items()}, rig_of(fr)
+
+    def yaw_err(cfg):
+        ds = [d for d in ObstacleDetector(rig, cfg).detect(images, pose)
+              if d.class_id == "parked_car" and math.hypot(d.x_m - car.x_m, d.y_m - car.y_m) < 0.25]
+        d = min(ds, key=lambda d: math.hypot(d.x_m - car.x_m, d.y_m - car.y_m))
+        return math.degrees(abs(math.remainder(d.yaw_rad - car.yaw_rad, math.pi)))
+
+    assert yaw_err(DetectorConfig(split_by_cost=False)) > 20
+    assert yaw_err(DetectorConfig()) < 5
