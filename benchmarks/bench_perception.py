@@ -95,25 +95,23 @@ class Scores:
         self.fn_near += sum(1 for i, n in enumerate(near_t) if n and i not in mt)
         self.fp_near += sum(1 for j, n in enumerate(near_d) if n and j not in md)
         for i, g in enumerate(gt):
+            same = [b for b, c in zip(boxes, classes) if c == g.kind]
+            b = min(same, key=lambda b: math.hypot(g.x_m - b[0], g.y_m - b[1]), default=None)
+            e = math.inf if b is None else math.hypot(g.x_m - b[0], g.y_m - b[1])
+            if e <= 0.5:
+                (self.err_near if near_t[i] else self.err_all).append(e)
             if not near_t[i]:
                 continue
             self.near_n[g.kind] = self.near_n.get(g.kind, 0) + 1
             if i in mt:
                 continue
-            same = [b for b, c in zip(boxes, classes) if c == g.kind]
-            b = min(same, key=lambda b: math.hypot(g.x_m - b[0], g.y_m - b[1]), default=None)
-            if b is None or math.hypot(g.x_m - b[0], g.y_m - b[1]) > 0.3:
+            if e > 0.3:
                 cause = "not found"
             elif g.kind != "pedestrian" and abs(math.remainder(b[2] - g.yaw_rad, math.pi)) > math.radians(20):
                 cause = "heading"
             else:
                 cause = "centre"
             self.miss[(g.kind, cause)] = self.miss.get((g.kind, cause), 0) + 1
-        for i, g in enumerate(gt):
-            d = [math.hypot(g.x_m - b[0], g.y_m - b[1]) for b, c in zip(boxes, classes) if c == g.kind]
-            e = min(d, default=math.inf)
-            if e <= 0.5:
-                (self.err_near if near_t[i] else self.err_all).append(e)
 
     def line(self, name: str) -> str:
         p = lambda a, b: a / (a + b) if a + b else float("nan")  # noqa: E731

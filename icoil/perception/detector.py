@@ -162,7 +162,6 @@ class ObstacleDetector:
         k = self.config.close_px
         self._close = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k)) if k > 1 else None
         self._track_cost: dict[int, float] = {}  # track id -> mean cost of its last refinement
-        self._cost = math.inf  # mean cost of the last _refined() match (inf: not refined)
         self._noisy: list[bool] = [False] * len(self._tables)  # per camera, this frame's image is noisy
 
     # -- stage 1-2: silhouette points ------------------------------------------------------
@@ -363,8 +362,7 @@ class ObstacleDetector:
                 eye = origins[np.bincount(ck[idx]).argmax()]
                 tops = tp[owner == gi]
                 fit = fit_circle(cp[idx], eye, prior) if prior.round else fit_box(cp[idx], tops, eye, prior)
-                if fit is not None and len(idx) < cfg.min_points and math.hypot(
-                        fit[0] - (cfg.ego.x_min_m + cfg.ego.x_max_m) / 2, fit[1]) > cfg.refine.max_range_m:
+                if fit is not None and len(idx) < cfg.min_points and self._range(fit) > cfg.refine.max_range_m:
                     # a small cluster beyond the refinement's range is not checked against the
                     # silhouette: dropped (easy seed 2: a piece of a car end 3 m away, a box 19 cm
                     # off that also pulled its neighbour's fit 5 cm)
@@ -417,23 +415,26 @@ class ObstacleDetector:
         Returns (support, fit, matched: refined or held, mean cost per pixel of the match: the
         refinement's, a held track's last one, inf when not refined) per kept fit."""
         cfg = self.config
-        cx = (cfg.ego.x_min_m + cfg.ego.x_max_m) / 2
-        order = sorted(range(len(cand)), key=lambda i: math.hypot(cand[i][1][0] - cx, cand[i][1][1]))
+        order = sorted(range(len(cand)), key=lambda i: self._range(cand[i][1]))
         done: list[tuple] = []
         out: list[tuple[int, tuple, bool, float]] = []  # (support, fit, refined or held, cost)
         for k, i in enumerate(order):
             n, fit, cams, starts = cand[i]
-            fit0 = fit
-            self._cost = math.inf
+            fit0, cost = fit, math.inf
             if n >= cfg.refine_min_support:
                 rest = [cand[j][1] for j in order[k + 1:]] if cfg.exclude_unrefined else []
                 others = [p[:3] for p in done + rest if self._separate(prior, fit, p)]
-                fit = self._refined(cls, prior, fit, cams, others, starts)
+                fit, cost = self._refined(cls, prior, fit, cams, others, starts)
                 if fit is None:  # its pixels are those of the objects refined before it
                     continue
             done.append(fit)
-            out.append((n, fit, fit is not fit0, self._cost))
+            out.append((n, fit, fit is not fit0, cost))
         return out
+
+    def _range(self, fit: tuple) -> float:
+        """A fit's distance (m) from the ego footprint's centre."""
+        ego = self.config.ego
+        return math.hypot(fit[0] - (ego.x_min_m + ego.x_max_m) / 2, fit[1])
 
     def _separate(self, prior: ObjectPrior, a: tuple, b: tuple) -> bool:
         """Whether fits ``a`` and ``b`` are two objects (far enough apart and, for boxes, not
@@ -470,36 +471,34 @@ class ObstacleDetector:
         return (float(h[k, 0]), float(h[k, 1]), float(h[k, 2])), int(h[k, 3])
 
     def _refined(self, cls: str, prior: ObjectPrior, fit: tuple, cams: list[int], others: list = (),
-                 starts: list = ()) -> tuple | None:
-        """The fit after silhouette refinement (refine.py), when enabled and in range; the
-        pixels where ``others`` (poses in base_link) project are not compared; ``starts``: more
-        start poses for the search. None when they cover nearly all of the object's pixels
-        (refine.py ``explained``)."""
+                 starts: list = ()) -> tuple[tuple | None, float]:
+        """(The fit after silhouette refinement (refine.py), when enabled and in range, and the
+        match's mean cost per pixel: the refinement's, a held track's last one, inf when not
+        refined.) The pixels where ``others`` (poses in base_link) project are not compared;
+        ``starts``: more start poses for the search. The fit is None when they cover nearly all
+        of the object's pixels (refine.py ``explained``)."""
         rc = self.config.refine
         bx, by, byaw, length, width = fit
-        ego = self.config.ego
-        r = math.hypot(bx - (ego.x_min_m + ego.x_max_m) / 2, by)
+        r = self._range(fit)
         if not rc.enabled or cls not in rc.classes or not cams or not (rc.min_range_m <= r <= rc.max_range_m):
-            return fit
+            return fit, math.inf
         hint = self._seed(cls, bx, by)
         cfg = self.config
         if (hint is not None and cls in cfg.hold_classes and (self._frame + hint[1]) % cfg.refresh_frames
                 and self._track_cost.get(hint[1], math.inf) <= cfg.hold_max_cost):
             # a confirmed static track that matched well when last re-measured: its pose stands
             # for this frame's measurement (no refinement)
-            self._cost = self._track_cost[hint[1]]
-            return hint[0][0], hint[0][1], hint[0][2], length, width, True
+            return (hint[0][0], hint[0][1], hint[0][2], length, width, True), self._track_cost[hint[1]]
         out = self._refiner.refine((bx, by, byaw), (length, width, prior.height_m), prior.round, cams,
                                    self._masks[cls], self._labels[cls], seed=None if hint is None else hint[0],
                                    others=others, starts=starts)
         if out is None:
-            return None if self._refiner.explained else fit
+            return (None if self._refiner.explained else fit), math.inf
         (x, y, yaw), cost = out
         if hint is not None:
             self._track_cost[hint[1]] = cost
         reach = prior.length_m + max((math.hypot(sx - bx, sy - by) for sx, sy, _ in starts), default=0.0)
         if math.hypot(x - bx, y - by) > reach:  # ran off: keep the fit
-            return fit
-        self._cost = cost
+            return fit, math.inf
         yaw = (yaw + math.pi / 2) % math.pi - math.pi / 2
-        return x, y, (0.0 if prior.round else yaw), length, width
+        return (x, y, (0.0 if prior.round else yaw), length, width), cost

@@ -487,26 +487,11 @@ def test_a_pedestrian_whose_feet_the_bumper_hides_is_still_found(sim, lx, ly):
     detected at all while it filled a third of the image; the car drove into it (normal seed
     1108: it had stopped for it, then re-planned and went forward). The edge where the body
     hides it, cast onto the ground, now stands in for its contact edge."""
-    import dataclasses
-
-    from icoil.perception.calibration import Pose2D
     from icoil.perception.detector import DetectorConfig
-    from twin.scenarios import make_scenario
 
-    sc = dataclasses.replace(make_scenario("normal", 3), image_noise=False)
-    sim.reset(sc)
-    ped = next(g for g in sim.objects(include_walls=False) if g.kind == PEDESTRIAN)
-    yaw = 0.4
-    x = ped.x_m - (lx * math.cos(yaw) - ly * math.sin(yaw))
-    y = ped.y_m - (lx * math.sin(yaw) + ly * math.cos(yaw))
-    sim.reset(dataclasses.replace(sc, start_pose=(x, y, yaw)))
-    ped = next(g for g in sim.objects(include_walls=False) if g.object_id == ped.object_id)
-    fr = sim.render()
-    pose = pose_of(sim)
+    images, pose, ped, rig = _placed_pedestrian_frame(sim, lx, ly, noisy=False)
     plx, ply = pose.to_local(np.array([[ped.x_m, ped.y_m]]))[0]
     assert abs(plx - lx) < 0.01 and abs(ply - ly) < 0.01  # the placement under test
-    images = {n: f.rgb for n, f in fr.items()}
-    rig = rig_of(fr)
 
     def err(cfg):
         ds = ObstacleDetector(rig, cfg).detect(images, pose)
