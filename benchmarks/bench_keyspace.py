@@ -72,7 +72,8 @@ def bench_serialization(repeat: int = 2000) -> list[tuple[str, int, float, float
         dets,
         cs(header=msgs.header(now), mode=1, uncertainty=0.1, complexity=1.0, ratio=0.1,
            lambda_threshold=0.2, guard_frames_left=3, entropy=0.2, il_solve_time_s=0.001,
-           co_solve_time_s=0.004, frame_stamp_ns=now, detail=""),
+           co_solve_time_s=0.004, frame_stamp_ns=now, expected_latency_ns=20_000_000,
+           latency_ns=21_000_000, detail=""),
         bev, img,
     ]
     rows = []

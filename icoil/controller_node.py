@@ -19,7 +19,7 @@ import logging
 import math
 import threading
 import time
-from collections import OrderedDict
+from collections import OrderedDict, deque
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -44,6 +44,9 @@ class Frame:
     task: Any
     bev: Any = None  # sensor_msgs/Image or None
     boxes_fresh: bool = True
+    # the compute latency expected before this frame's command goes out (ns; the node's recent
+    # measurement): CO predicts the state that far ahead, where the command will act
+    latency_ns: int = 0
 
 
 @dataclass
@@ -107,6 +110,29 @@ class ControllerNodeConfig:
     inputs_wait_s: float = 2.0
     same_clock_s: float = 1.0
     odom_timeout_s: float = 0.5
+    # measure the time from a frame's odometry to its command and tell the policy (CO predicts
+    # the state over it): a loaded host's slow answers act later, and the car moves meanwhile
+    compensate_latency: bool = True
+    max_latency_s: float = 0.5  # the estimate is capped here
+
+
+class LatencyEstimate:
+    """The compute latency the next frame is expected to take: the median of the last
+    ``window`` measured (one stall, such as an episode's first frame while the solvers warm up,
+    does not move it); the smallest so far until three are in; capped at ``cap_ns``."""
+
+    def __init__(self, window: int = 5, cap_ns: int = 500_000_000):
+        self._recent: deque[int] = deque(maxlen=window)
+        self.cap_ns = cap_ns
+
+    def add(self, latency_ns: int) -> None:
+        self._recent.append(max(0, int(latency_ns)))
+
+    def expected_ns(self) -> int:
+        if not self._recent:
+            return 0
+        r = sorted(self._recent)
+        return min(self.cap_ns, r[len(r) // 2] if len(r) >= 3 else r[0])
 
 
 #: How many messages by stamp the node keeps per input (boxes, BEV); resim keeps the same.
@@ -247,6 +273,7 @@ class ControllerNode:
         self.keep_decisions = 0
         self.episodes: list[EpisodeStats] = []
         self._episode = EpisodeStats()
+        self.latency = LatencyEstimate(cap_ns=int(cfg.max_latency_s * 1e9))
 
     @property
     def task(self):
@@ -264,9 +291,9 @@ class ControllerNode:
             if got is None:
                 continue
             seen = self.s_odom.received
-            odom, _ = got
+            odom, info = got
             try:
-                self._frame(odom)
+                self._frame(odom, info.receive_time_ns)
             except Exception as exc:  # the loop must survive anything one frame does
                 self.errors += 1
                 self._warn.error("controller frame failed (%d so far): %s: %s", self.errors,
@@ -276,7 +303,8 @@ class ControllerNode:
                 last_diag = time.monotonic()
                 self._diagnostics(msgs.stamp_ns(odom.header))
 
-    def _frame(self, odom) -> None:
+    def _frame(self, odom, received_ns: int | None = None) -> None:
+        """One frame, from its odometry (received at wall time ``received_ns``, ``time.time_ns``)."""
         cfg = self.config
         stamp = msgs.stamp_ns(odom.header)
         order = frame_order(self._last_stamp, stamp)
@@ -309,9 +337,18 @@ class ControllerNode:
         if isinstance(frame, Decision):
             self._publish(stamp, frame)
             return
+        measure = cfg.compensate_latency and received_ns is not None
+        if measure:
+            frame.latency_ns = self.latency.expected_ns()
         decision = self.policy.decide(frame)
         self.frames += 1
-        self._publish(stamp, decision)
+        took = 0
+        if measure:  # (publishing takes well under a millisecond)
+            took = max(1, time.time_ns() - received_ns)
+            self.latency.add(took)
+            if hasattr(self.policy, "command_sent"):
+                self.policy.command_sent(stamp, decision.command, took)
+        self._publish(stamp, decision, frame.latency_ns, took)
         if decision.path is not None:
             self._publish_path(stamp, decision.path)
 
@@ -333,7 +370,7 @@ class ControllerNode:
             self._warn.warning("%s", exc)
             return self._task_input.task
 
-    def _publish(self, stamp: int, d: Decision) -> None:
+    def _publish(self, stamp: int, d: Decision, expected_latency_ns: int = 0, latency_ns: int = 0) -> None:
         c = d.command
         self.p_cmd.publish(msgs.vehicle_control(stamp, throttle=c.throttle, steer=c.steer, brake=c.brake,
                                                 reverse=c.reverse, hand_brake=c.hand_brake), stamp)
@@ -343,7 +380,8 @@ class ControllerNode:
             header=msgs.header(stamp), mode=d.mode, uncertainty=f(d.uncertainty), complexity=f(d.complexity),
             ratio=f(d.ratio), lambda_threshold=f(d.lambda_threshold), guard_frames_left=int(d.guard_frames_left),
             entropy=f(d.entropy), il_solve_time_s=f(d.il_time_s), co_solve_time_s=f(d.co_time_s),
-            frame_stamp_ns=stamp, detail=d.detail), stamp)
+            frame_stamp_ns=stamp, expected_latency_ns=int(expected_latency_ns), latency_ns=int(latency_ns),
+            detail=d.detail), stamp)
         self._episode.add(d)
         if self.keep_decisions:
             self.decisions.append((stamp, d))

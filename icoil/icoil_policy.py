@@ -93,6 +93,9 @@ class ICOILPolicy:
     def counters(self) -> dict[str, int]:
         return {**self.co.counters(), "shielded_il_frames": self.shielded}
 
+    def command_sent(self, stamp_ns: int, command, latency_ns: int) -> None:
+        self.co.command_sent(stamp_ns, command, latency_ns)
+
     def decide(self, frame: Frame) -> Decision:
         d_il = self.il.decide(frame)
         probs = d_il.extra.get("probabilities")  # None without a BEV: HSA counts it as maximal uncertainty
@@ -106,7 +109,8 @@ class ICOILPolicy:
                 use_il, self.shielded = False, self.shielded + 1
                 note = f" (shield: IL's command would leave {verdict.clearance_m * 100:+.1f} cm)"
         chosen = d_il if use_il else d_co
-        self.co.controller.record_sent(frame.stamp_ns, chosen.command)  # CO predicts from what went out
+        # CO predicts from what went out
+        self.co.controller.record_sent(frame.stamp_ns, chosen.command, frame.latency_ns)
         f = lambda v: float(v) if v is not None and math.isfinite(v) else 0.0  # noqa: E731
         return Decision(
             command=chosen.command, mode=MODE_IL if use_il else MODE_CO,

@@ -86,6 +86,9 @@ class RecordedFrame:
     bev: Any
     expected: Any               # the recorded carla_msgs/CarlaEgoVehicleControl
     recorded_detail: str = ""   # the recorded icoil/status detail, if any
+    # the recorded status's latencies (ns): what the controller's prediction assumed, and the
+    # measured one its command went out after (0, 0: not measured, or an older recording)
+    recorded_latency_ns: tuple[int, int] = (0, 0)
 
 
 @dataclass(frozen=True)
@@ -158,15 +161,17 @@ def command_msg(stamp_ns: int, decision: Decision) -> Any:
 
 
 def _recorded_answers(rec: Recording, cfg: ResimConfig) -> tuple[dict, dict]:
-    """stamp -> first recorded command; stamp -> recorded status detail."""
+    """stamp -> first recorded command; stamp -> (recorded status detail, (expected, measured
+    latency ns))."""
     cmds: dict[int, Any] = {}
-    details: dict[int, str] = {}
+    details: dict[int, tuple[str, tuple[int, int]]] = {}
     cmd_topic, status_topic = cfg.topic(topics.CONTROL_CMD), cfg.topic(topics.ICOIL_STATUS)
     for m in rec.decoded(topics=[cmd_topic, status_topic]):
         if m.topic == cmd_topic:
             cmds.setdefault(msgs.stamp_ns(m.msg.header), m.msg)
-        elif m.topic == status_topic:
-            details.setdefault(int(m.msg.frame_stamp_ns), m.msg.detail)
+        elif m.topic == status_topic:  # (recordings from before the latency fields: 0, 0)
+            lat = (int(getattr(m.msg, "expected_latency_ns", 0)), int(getattr(m.msg, "latency_ns", 0)))
+            details.setdefault(int(m.msg.frame_stamp_ns), (m.msg.detail, lat))
     return cmds, details
 
 
@@ -211,8 +216,9 @@ def recorded_frames(rec: Recording, cfg: ResimConfig = ResimConfig(),
                 return               # the node would still be waiting
             busy_until = max(start, now_ns if now_ns is not None else start) if final else start + wait_ns
             pending.popleft()
+            detail, lat = details.get(p.stamp_ns, ("", (0, 0)))
             yield RecordedFrame(index, p.stamp_ns, p.log_ns, p.odom, p.task_msg, b_msg, exact, v_msg,
-                                cmds[p.stamp_ns], details.get(p.stamp_ns, ""))
+                                cmds[p.stamp_ns], detail, lat)
             index += 1
 
     for m in rec.decoded(topics=want):
@@ -257,7 +263,14 @@ def resim(rec: Recording, policy: Any, cfg: ResimConfig = ResimConfig(),
         try:  # as ControllerNode.run: a failing frame brakes
             out = assemble_frame(f.odom, task, f.boxes_msg if task is not None else None, f.exact,
                                  f.bev, estimator)
-            decision = out if isinstance(out, Decision) else policy.decide(out)
+            if isinstance(out, Decision):
+                decision = out
+            else:  # the latencies the live controller measured: its prediction, re-made
+                expected, took = f.recorded_latency_ns
+                out.latency_ns = expected
+                decision = policy.decide(out)
+                if took and hasattr(policy, "command_sent"):
+                    policy.command_sent(f.stamp_ns, decision.command, took)
         except Exception as exc:
             decision = Decision(command=BRAKE, mode=2, detail=f"error: {exc}")
         actual = command_msg(f.stamp_ns, decision)

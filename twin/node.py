@@ -103,6 +103,22 @@ class _CommandInbox:
                 self._cond.wait(min(left, 0.05))
 
 
+def due_command(pending: list, t_ns: int, frame_ns: int, substeps: int):
+    """The command that takes effect in the frame [t_ns, t_ns + frame_ns), from ``pending``
+    ((effective sim time ns, command) in the order the commands arrived) -> ((substep k, command)
+    or None, what stays pending). Of the commands due in the frame the newest wins, and a command
+    that arrived before it is dropped even when it is due later: with a measured latency that
+    falls (a 200 ms answer, then a 20 ms one) the older command would otherwise act after the
+    newer one, which no car does (its ECU keeps the newest command it received)."""
+    due = [j for j, p in enumerate(pending) if p[0] < t_ns + frame_ns]
+    if not due:
+        return None, pending
+    j = due[-1]
+    eff, cmd = pending[j]
+    k = min(substeps - 1, max(0, math.ceil((eff - t_ns) * substeps / frame_ns)))
+    return (k, cmd), pending[j + 1:]
+
+
 class TwinNode:
     """Runs episodes of a :class:`TwinSim` on a key-space :class:`Node`."""
 
@@ -290,17 +306,10 @@ class TwinNode:
                 if got is not None and got is not last_seen:
                     last_seen = got
                     pending.append((t_i, got[1]))
-            # commands effective before this frame ends: all but the last are superseded
-            due = [p for p in pending if p[0] < t_i + frame_ns]
-            pending = [p for p in pending if p[0] >= t_i + frame_ns]
-            switch = None
-            if due:
-                eff, cmd = due[-1]
-                k = min(substeps - 1, max(0, math.ceil((eff - t_i) * substeps / frame_ns)))
-                if k == 0:
-                    sim.set_command(cmd)
-                else:
-                    switch = (k, cmd)
+            switch, pending = due_command(pending, t_i, frame_ns, substeps)
+            if switch is not None and switch[0] == 0:
+                sim.set_command(switch[1])
+                switch = None
             status = sim.step(switch)
             if on_frame is not None:
                 on_frame(status)

@@ -62,7 +62,8 @@ class COConfig:
     # car. With d > 0 the MPC starts from the state predicted d ahead under the commands
     # already sent (the shared powertrain model, icoil.co.plant), as delay-compensated MPC
     # does. 0 in sim, where the command acts at the next frame; the vcan HIL loop needs about
-    # two 50 ms frames (docs/co.md "Actuation delay").
+    # two 50 ms frames (docs/co.md "Actuation delay"). The controller node adds its own
+    # measured compute latency per frame (``step(..., latency_ns=)``, docs/co.md "Compute latency").
     actuation_delay_s: float = 0.0
 
     def __post_init__(self) -> None:
@@ -106,7 +107,8 @@ class COController:
         self.replans = 0
         self._delta_cmd = 0.0
         self._moving_ns: int | None = None
-        self._sent: collections.deque[tuple[int, Command]] = collections.deque()
+        # the commands sent: (state stamp, when it acts on the car, command), in the order sent
+        self._sent: collections.deque[tuple[int, int, Command]] = collections.deque(maxlen=64)
 
     def reset(self) -> None:
         self.path, self.segment, self._idx, self._task = None, 0, 0, None
@@ -115,28 +117,43 @@ class COController:
         self._sent.clear()
         self.mpc.reset()
 
-    def record_sent(self, stamp_ns: int, command: Command) -> None:
-        """The command that actually went out for ``stamp_ns`` (iCOIL sends IL's in IL mode);
-        ``step`` records its own, this replaces it. Only used with an actuation delay."""
-        if self._delay_ns <= 0:
-            return
+    def record_sent(self, stamp_ns: int, command: Command, latency_ns: int = 0) -> None:
+        """The command that actually went out for ``stamp_ns`` (iCOIL sends IL's in IL mode)
+        and the compute latency it went out after; it acts at stamp + latency +
+        ``actuation_delay_s``. ``step`` records its own with its expected latency; this
+        replaces it (the controller node calls it with the measured latency)."""
+        acts = stamp_ns + max(0, int(latency_ns)) + self._delay_ns
         if self._sent and self._sent[-1][0] == stamp_ns:
             self._sent.pop()
         if not self._sent or stamp_ns > self._sent[-1][0]:
-            self._sent.append((stamp_ns, command))
+            self._sent.append((stamp_ns, acts, command))
 
-    def predict(self, now_ns: int, x: float, y: float, yaw: float, v: float, delta: float) -> tuple:
-        """The state ``actuation_delay_s`` after ``now_ns``: the commands already sent act in
-        turn, each from its stamp + the delay (the car brakes before the first). The shared
-        powertrain model (gear rule, pedal rates, servo rate) integrates it."""
-        d_ns = self._delay_ns
-        acting, later = BRAKE, []  # the command acting at now_ns; those that act after it, in order
-        for s, c in self._sent:
-            if s < now_ns:
-                if s + d_ns <= now_ns:
-                    acting = c
-                else:
-                    later.append((s + d_ns, c))
+    def _schedule(self, now_ns: int) -> tuple[Command, list]:
+        """(the command acting at ``now_ns``, [(acts_ns, command)] acting after it, in order), of
+        the commands sent for states before ``now_ns``. A command never acts after a newer one
+        (the car keeps the newest it received), so one due later than a newer one is dropped."""
+        eff, first_newer = [], math.inf
+        for s, a, c in reversed(self._sent):
+            if s < now_ns and a < first_newer:
+                eff.append((a, c))
+                first_newer = a
+        acting, later = BRAKE, []  # before the first command, the car brakes
+        for a, c in reversed(eff):
+            if a <= now_ns:
+                acting = c
+            else:
+                later.append((a, c))
+        return acting, later
+
+    def predict(self, now_ns: int, x: float, y: float, yaw: float, v: float, delta: float,
+                latency_ns: int = 0) -> tuple:
+        """The state ``latency_ns`` + ``actuation_delay_s`` after ``now_ns``, when a command
+        computed now acts: the commands already sent act in turn, each from its own time (the
+        car brakes before the first). The shared powertrain model (gear rule, pedal rates,
+        servo rate) integrates it."""
+        d_ns = self._delay_ns + max(0, int(latency_ns))
+        acting, later = self._schedule(now_ns)
+        later = [(a, c) for a, c in later if a < now_ns + d_ns]
         plant = BicyclePlant(x, y, yaw, self._plant_cfg)
         plant.v, plant.delta = v, delta
         if abs(v) > plant.cfg.GEAR_SWITCH_SPEED_MPS:
@@ -178,15 +195,19 @@ class COController:
                  len(self.path.segments), 1e3 * self.path.plan_time_s)
         return True
 
-    def step(self, now_ns: int, ego, boxes: list[Box], task: ParkingTask) -> tuple[Command, COStatus]:
-        cmd, status = self._step(now_ns, ego, boxes, task)
-        if self._delay_ns > 0:
-            self.record_sent(now_ns, cmd)
-            while len(self._sent) > 1 and self._sent[1][0] + self._delay_ns <= now_ns:
-                self._sent.popleft()  # acting before now: the older one never acts again
+    def step(self, now_ns: int, ego, boxes: list[Box], task: ParkingTask,
+             latency_ns: int = 0) -> tuple[Command, COStatus]:
+        """``latency_ns``: the compute latency expected before this command goes out (the
+        controller node's recent measurement; 0 = none); with ``actuation_delay_s`` it is how far
+        ahead the MPC starts."""
+        cmd, status = self._step(now_ns, ego, boxes, task, max(0, int(latency_ns)))
+        self.record_sent(now_ns, cmd, latency_ns)
+        while len(self._sent) > 1 and self._sent[1][1] <= now_ns:
+            self._sent.popleft()  # a newer one acts already: the older one never acts again
         return cmd, status
 
-    def _step(self, now_ns: int, ego, boxes: list[Box], task: ParkingTask) -> tuple[Command, COStatus]:
+    def _step(self, now_ns: int, ego, boxes: list[Box], task: ParkingTask,
+              latency_ns: int = 0) -> tuple[Command, COStatus]:
         cfg = self.cfg
         x, y, yaw, v = (float(e) for e in ego[:4])
         delta = ego[4] if len(ego) > 4 and ego[4] is not None else self._delta_cmd
@@ -229,8 +250,8 @@ class COController:
             self._idx = 0
             self.mpc.reset()
             seg = self.path.segments[self.segment]
-        if self._delay_ns > 0:  # where the car will be when this command acts
-            x, y, yaw, v, delta = self.predict(now_ns, x, y, yaw, v, float(delta))
+        if self._delay_ns + latency_ns > 0:  # where the car will be when this command acts
+            x, y, yaw, v, delta = self.predict(now_ns, x, y, yaw, v, float(delta), latency_ns)
         self._idx = project(seg, x, y, self._idx, cfg.tracking.window)
         ref = reference(seg, self._idx, cfg.mpc.horizon, cfg.mpc.dt_s, cfg.tracking)
         res = self.mpc.solve(np.array([x, y, yaw, v, float(delta)]), ref, boxes, task.lot, seg.direction)

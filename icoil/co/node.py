@@ -34,9 +34,14 @@ class COPolicy:
         """Counts the node reports on /diagnostics (a solver call abandoned past its bound)."""
         return {"solver_timeouts": self.controller.mpc.solver_timeouts}
 
+    def command_sent(self, stamp_ns: int, command, latency_ns: int) -> None:
+        """The controller node sent ``command`` for ``stamp_ns`` ``latency_ns`` after the frame's
+        odometry: CO's prediction of the commands in flight uses the measured time."""
+        self.controller.record_sent(stamp_ns, command, latency_ns)
+
     def decide(self, frame: Frame) -> Decision:
         t0 = time.perf_counter()
-        cmd, st = self.controller.step(frame.stamp_ns, frame.ego, frame.boxes, frame.task)
+        cmd, st = self.controller.step(frame.stamp_ns, frame.ego, frame.boxes, frame.task, frame.latency_ns)
         elapsed = time.perf_counter() - t0
         self.solve_times.append(elapsed)
         path = None

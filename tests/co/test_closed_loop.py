@@ -10,6 +10,8 @@ from icoil.co.geometry import Box, Footprint, boxes_to_rows, footprint_clearance
 from icoil.co.lot import LOT, parked_car, slot_goal
 from icoil.co.lowlevel import BRAKE, Command
 from icoil.co.plant import BicyclePlant
+from icoil.controller_node import LatencyEstimate
+from twin.node import due_command
 
 FP = Footprint()
 BOXES = [parked_car(4, 1), parked_car(6, 2), parked_car(8, 3)]
@@ -122,6 +124,76 @@ def test_the_delay_compensation_tolerates_a_frame_of_mismatch():
         plant, st, worst, goal = run_delayed((-0.8, 0.8, -0.2), frames, delay_s)
         assert st.phase == "parked", (frames, delay_s, st)
         assert worst > 0.06
+
+
+def run_lockstep(start, latency_ms, compensate: bool, max_s=40.0):
+    """The lockstep twin's timing on the numpy plant: the command for frame i acts
+    ``latency_ms(i)`` after the frame (the controller's measured compute time; a newer command
+    supersedes one still in flight, ``twin.node.due_command``). With ``compensate`` the
+    controller is told the latency as the node measures it: the expected one before it decides
+    (``LatencyEstimate``), the actual one when the command went out."""
+    task = ParkingTask(goal=slot_goal(5), lot=LOT)
+    ctl, plant, est = COController(), BicyclePlant(*start), LatencyEstimate()
+    pending, acting, worst, st = [], BRAKE, math.inf, None
+    for i in range(int(max_s / 0.05)):
+        t, lat = i * 50_000_000, int(latency_ms(i) * 1e6)
+        cmd, st = ctl.step(t, plant.state, BOXES, task, est.expected_ns() if compensate else 0)
+        if compensate:
+            ctl.record_sent(t, cmd, lat)
+            est.add(lat)
+        pending.append((t + lat, cmd))
+        switch, pending = due_command(pending, t, 50_000_000, 10)
+        if switch is None:
+            plant.step(acting, 0.05)
+        else:
+            k, acting_next = switch
+            if k:
+                plant.step(acting, k * 0.005)
+            acting = acting_next
+            plant.step(acting, (10 - k) * 0.005)
+        worst = min(worst, float(footprint_clearance(FP, plant.x, plant.y, plant.yaw, boxes_to_rows(BOXES))),
+                    float(wall_clearance(FP, plant.x, plant.y, plant.yaw, LOT)))
+        if st.phase == "parked":
+            break
+    return plant, st, worst, task.goal
+
+
+def test_a_slow_controllers_measured_latency_is_compensated():
+    """A host so loaded that every answer takes 200 ms (four frames; session 9's bench collision
+    on normal 1171 had 140-220 ms solves): CO planning from the measured state never parks and
+    touches the cars (clearance <= 0.1 cm); told its latency, it parks as on an idle host."""
+    start = (-1.8, 1.1, 0.1)
+    plant, st, worst, goal = run_lockstep(start, lambda i: 200, compensate=False)
+    assert worst < 0.002, worst
+    plant, st, worst, goal = run_lockstep(start, lambda i: 200, compensate=True)
+    assert st.phase == "parked", st
+    assert math.hypot(plant.x - goal.x, plant.y - goal.y) < 0.03 and worst > 0.07
+
+
+def test_latency_bursts_keep_the_clearance_when_compensated():
+    """30 ms answers with bursts of 140-220 ms for a second in every three (load that comes and
+    goes): measured without compensation the car came within 4.3 cm of a car; with it 7.6 cm,
+    near the 8 cm it keeps on an idle host."""
+    burst = lambda i: (140 + 40 * ((i * 7) % 3)) if (i // 20) % 3 == 2 else 30  # noqa: E731
+    plant, st, worst, goal = run_lockstep((-1.8, 1.1, 0.1), burst, compensate=False)
+    assert worst < 0.05, worst
+    plant, st, worst, goal = run_lockstep((-1.8, 1.1, 0.1), burst, compensate=True)
+    assert st.phase == "parked" and worst > 0.07, (st, worst)
+
+
+def test_a_command_superseded_in_flight_is_not_predicted_to_act():
+    """A 200 ms answer, then a 20 ms one: the newer command acts first (at 70 ms), and the older,
+    due at 200 ms, never acts; the prediction follows the car, not the send order."""
+    ctl = COController()
+    ctl.record_sent(0, Command(brake=1.0), latency_ns=200_000_000)
+    ctl.record_sent(50_000_000, Command(throttle=0.5), latency_ns=20_000_000)
+    acting, later = ctl._schedule(100_000_000)
+    assert acting.throttle == 0.5 and later == []
+    acting, later = ctl._schedule(60_000_000)  # before the newer one acts: brake (nothing acted yet)
+    assert acting.brake == 1.0 and [a for a, _ in later] == [70_000_000]
+    # from 0.5 m/s, predicted 100 ms ahead of t = 100 ms: the throttle holds the speed
+    x, y, yaw, v, delta = ctl.predict(100_000_000, 0.0, 0.0, 0.0, 0.5, 0.0, latency_ns=100_000_000)
+    assert v == pytest.approx(0.5, abs=0.01) and x == pytest.approx(0.05, abs=0.003)
 
 
 def test_predict_integrates_the_commands_in_flight():

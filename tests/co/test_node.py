@@ -49,12 +49,12 @@ def _boxes(stamp, nan=False):
     return msgs.detection_array(stamp, "odom", dets)
 
 
-def drive_frames(zenoh_config, boxes_flag: str, n: int = 6, nan_at: int | None = None):
+def drive_frames(zenoh_config, boxes_flag: str, n: int = 6, nan_at: int | None = None, policy=None, **cfg):
     """Feed n frames by hand; return the controller's commands and the node."""
     box_topic = (topics.GT_DETECTIONS if boxes_flag == "ground-truth" else topics.DETECTIONS).resolve("/twin")
     with Node("feeder", "/twin", config=zenoh_config) as fn, Node("co", "/twin", config=zenoh_config) as cn:
-        ctl = ControllerNode(cn, COPolicy(), ControllerNodeConfig(namespace="/twin", boxes=boxes_flag,
-                                                                   inputs_wait_s=1.0))
+        ctl = ControllerNode(cn, policy or COPolicy(), ControllerNodeConfig(namespace="/twin", boxes=boxes_flag,
+                                                                             inputs_wait_s=1.0, **cfg))
         cmds = cn.create_subscription(topics.CONTROL_CMD.resolve("/twin"), topics.CONTROL_CMD.typename)
         p_task = fn.create_publisher(topics.PARKING_TASK.resolve("/twin"), topics.PARKING_TASK.typename)
         p_box = fn.create_publisher(box_topic, topics.GT_DETECTIONS.typename)
@@ -86,8 +86,10 @@ def test_nan_box_is_rejected_and_the_node_goes_on(zenoh_config):
 
 
 def test_box_source_only_picks_the_topic(zenoh_config):
-    a, _ = drive_frames(zenoh_config, "ground-truth", n=3)
-    b, _ = drive_frames(zenoh_config, "perception", n=3)
+    # (without the measured-latency prediction, which would make the two runs' commands differ
+    # by their compute times)
+    a, _ = drive_frames(zenoh_config, "ground-truth", n=3, compensate_latency=False)
+    b, _ = drive_frames(zenoh_config, "perception", n=3, compensate_latency=False)
     key = lambda c: (round(c.throttle, 3), round(c.steer, 3), round(c.brake, 3), c.reverse)  # noqa: E731
     assert [key(c) for c in a] == [key(c) for c in b]
 
@@ -105,3 +107,41 @@ def test_no_task_means_brake(zenoh_config):
         ctl.stop()
         worker.join(5)
     assert got is not None and got[0].brake == pytest.approx(1.0) and got[0].throttle == 0
+
+
+class SlowCO(COPolicy):
+    """CO on a loaded host: every decision takes ``delay_s`` more; remembers what it was told."""
+
+    def __init__(self, delay_s: float):
+        super().__init__()
+        self.delay_s, self.expected, self.sent = delay_s, [], []
+
+    def decide(self, frame):
+        self.expected.append(frame.latency_ns)
+        time.sleep(self.delay_s)
+        return super().decide(frame)
+
+    def command_sent(self, stamp_ns, command, latency_ns):
+        self.sent.append((stamp_ns, latency_ns))
+        super().command_sent(stamp_ns, command, latency_ns)
+
+
+def test_the_node_measures_its_compute_latency_and_co_predicts_over_it(zenoh_config):
+    """Each frame's odometry-in to command-out time is measured and handed to CO twice: as the
+    expected latency of the next frames (the median of the last five; the smallest until three
+    are in) and as the time the sent command acts (``record_sent``), so the MPC starts from
+    where the car will be when its command acts."""
+    slow = SlowCO(0.08)
+    cmds, ctl = drive_frames(zenoh_config, "ground-truth", n=6, policy=slow)
+    assert len(slow.sent) == 6 and [s for s, _ in slow.sent] == [(i + 1) * 50_000_000 for i in range(6)]
+    measured = [lat for _, lat in slow.sent]
+    assert all(0.08e9 <= m < 0.5e9 for m in measured), measured
+    assert slow.expected[0] == 0  # nothing measured yet
+    assert slow.expected[1] == measured[0] and slow.expected[2] == min(measured[:2])
+    assert slow.expected[5] == sorted(measured[:5])[2]
+    # CO's record of the commands in flight: each acts at its stamp + the measured latency
+    acts = {s: a for s, a, _ in slow.controller._sent}
+    assert acts[6 * 50_000_000] == 6 * 50_000_000 + measured[5]
+    off = SlowCO(0.0)
+    drive_frames(zenoh_config, "ground-truth", n=3, policy=off, compensate_latency=False)
+    assert off.expected == [0, 0, 0] and off.sent == []

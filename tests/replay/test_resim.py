@@ -49,27 +49,32 @@ def test_resim_of_the_demo_has_zero_divergence(demo_mcap, tmp_path, capsys):
 
 def _independent_commands(path, config):
     """A second, naive re-run: lockstep pairing by stamp (boxes and command stamped like the
-    odometry), the latest task, a fresh COPolicy; (throttle, steer, brake, reverse) per frame."""
+    odometry), the latest task, a fresh COPolicy told the latencies the status recorded;
+    (throttle, steer, brake, reverse) per frame."""
     rec = open_recording(path)
-    boxes, cmds, frames = {}, {}, []
+    boxes, cmds, frames, latency = {}, {}, [], {}
     task = None
     for m in rec.decoded(topics=["/twin/odom", "/twin/ground_truth/detections", "/twin/parking/task",
-                                 "/twin/control/cmd"]):
+                                 "/twin/control/cmd", "/twin/icoil/status"]):
         if m.topic == "/twin/parking/task":
             task = m.msg
         elif m.topic == "/twin/ground_truth/detections":
             boxes[msgs.stamp_ns(m.msg.header)] = m.msg
         elif m.topic == "/twin/control/cmd":
             cmds[msgs.stamp_ns(m.msg.header)] = m.msg
+        elif m.topic == "/twin/icoil/status":
+            latency[m.msg.frame_stamp_ns] = (m.msg.expected_latency_ns, m.msg.latency_ns)
         else:
             frames.append((msgs.stamp_ns(m.msg.header), m.msg, task))
     policy, est = COPolicy(config), BoxVelocityEstimator()
+    assert sum(1 for _, took in latency.values() if took > 0) > 100  # the live run measured them
     out = []
     for stamp, odom, task_msg in frames:
         x, y, yaw, v, _ = msgs.odometry_state(odom)
         f = Frame(stamp_ns=stamp, ego=(x, y, yaw, v, None), boxes=est.update(boxes[stamp]),
-                  task=parking_task(task_msg))
+                  task=parking_task(task_msg), latency_ns=latency[stamp][0])
         c = policy.decide(f).command
+        policy.command_sent(stamp, c, latency[stamp][1])
         out.append((stamp, (c.throttle, c.steer, c.brake, c.reverse)))
     recorded = [(s, (c.throttle, c.steer, c.brake, c.reverse)) for s, c in sorted(cmds.items())]
     return recorded, out

@@ -29,7 +29,8 @@ def status(stamp: int, mode: int, uncertainty: float):
     return T(STATUS)(header=msgs.header(stamp, "base_link"), mode=mode, uncertainty=uncertainty,
                      complexity=2.0, ratio=uncertainty / 2.0, lambda_threshold=0.4,
                      guard_frames_left=0, entropy=uncertainty, il_solve_time_s=0.01,
-                     co_solve_time_s=0.05, frame_stamp_ns=stamp, detail=f"f{stamp}")
+                     co_solve_time_s=0.05, frame_stamp_ns=stamp, expected_latency_ns=0,
+                     latency_ns=0, detail=f"f{stamp}")
 
 
 def frame_messages(i: int, stamp: int, ns: str = NS) -> dict[str, object]:

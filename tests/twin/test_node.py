@@ -15,7 +15,7 @@ import pytest
 from keyspace import msgs, topics
 from keyspace.node import Node
 from twin.config import TwinConfig
-from twin.node import TwinNode, TwinNodeConfig
+from twin.node import TwinNode, TwinNodeConfig, due_command
 from twin.scenarios import make_scenario
 from twin.sim import TwinSim
 
@@ -97,6 +97,25 @@ def test_measured_latency_starts_when_the_frame_is_on_the_wire(zenoh_config, mon
     assert 0 <= fields["latency_p50_ms"] <= fields["latency_max_ms"]
     assert record.command_latency_ms == (fields["latency_p50_ms"], fields["latency_max_ms"])  # in the record
     assert record.to_dict()["command_latency_ms"] == {"p50": fields["latency_p50_ms"], "max": fields["latency_max_ms"]}
+
+
+def test_a_newer_command_supersedes_an_older_one_still_in_flight():
+    """Latency that falls (a 200 ms answer, then a 20 ms one): the newer command acts first and
+    the older one, due later, never acts (it used to, after the newer one)."""
+    ms, frame, sub = 1_000_000, 50_000_000, 10
+    old, new = object(), object()
+    pending = [(200 * ms, old), (50 * ms + 20 * ms, new)]  # frame 0's answer, then frame 1's
+    assert due_command(pending, 0, frame, sub) == (None, pending)  # nothing due in frame 0
+    switch, pending = due_command(pending, 50 * ms, frame, sub)
+    assert switch == (4, new) and pending == []  # 20 ms into frame 1 = substep 4 of 10; old dropped
+    for t in (100, 150, 200, 250):
+        assert due_command(pending, t * ms, frame, sub) == (None, [])
+    # in arrival order and both due in one frame: the newest wins, at its own substep
+    a, b = object(), object()
+    assert due_command([(10 * ms, a), (30 * ms, b)], 0, frame, sub) == ((6, b), [])
+    # not yet due: kept, behind the one that acts now
+    c = object()
+    assert due_command([(10 * ms, a), (120 * ms, c)], 0, frame, sub) == ((2, a), [(120 * ms, c)])
 
 
 def _final_xy(record):

@@ -22,5 +22,9 @@ float64 il_solve_time_s
 float64 co_solve_time_s
 # the sim/source time of the frame this command answers, ns since the epoch
 int64 frame_stamp_ns
+# wall-clock time from this frame's odometry in to its command out, ns: the latency CO's
+# prediction assumed (the node's recent measurement) and this frame's own (0 = not measured)
+int64 expected_latency_ns
+int64 latency_ns
 # free-form detail (planner state, fallback reason)
 string detail
