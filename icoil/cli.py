@@ -42,9 +42,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="CO: seconds from a state's stamp until the command acts on the car; the MPC "
                         "starts from the state predicted that far ahead (default 0: sim; the vcan HIL "
                         "run uses 0.1)")
-    p.add_argument("--no-latency-compensation", action="store_true",
-                   help="CO: do not add the measured compute latency (odometry in -> command out) to "
-                        "the actuation delay; for loops whose --actuation-delay already covers it")
+    p.add_argument("--latency-compensation", action="store_true",
+                   help="CO: add the measured compute latency (odometry in -> command out) to the "
+                        "actuation delay it predicts over (docs/co.md \"Compute latency\")")
     p.add_argument("--frames", type=int, metavar="N", help="exit after N frames")
     p.add_argument("--inputs-wait", type=float, default=2.0, metavar="S",
                    help="wait this long for a frame's boxes on the same clock (default 2)")
@@ -101,7 +101,7 @@ def drive_main(argv: list[str] | None = None) -> int:
     policy = make_policy(args.mode, args.model, args.hsa_config, shield=not args.no_shield,
                          actuation_delay_s=args.actuation_delay)
     cfg = ControllerNodeConfig(namespace=args.ns, boxes=args.boxes, inputs_wait_s=args.inputs_wait,
-                               compensate_latency=not args.no_latency_compensation)
+                               compensate_latency=args.latency_compensation)
     with Node(f"icoil_{args.mode}", args.ns, config=session_config(args)) as node:
         ctl = ControllerNode(node, policy, cfg)
         for sig in (signal.SIGINT, signal.SIGTERM):

@@ -111,28 +111,32 @@ class ControllerNodeConfig:
     same_clock_s: float = 1.0
     odom_timeout_s: float = 0.5
     # measure the time from a frame's odometry to its command and tell the policy (CO predicts
-    # the state over it): a loaded host's slow answers act later, and the car moves meanwhile
-    compensate_latency: bool = True
+    # the state over it): a loaded host's slow answers act later, and the car moves meanwhile.
+    # Off by default: in the twin under load it did not change the outcome (docs/co.md
+    # "Compute latency"); icoil drive --latency-compensation
+    compensate_latency: bool = False
     max_latency_s: float = 0.5  # the estimate is capped here
 
 
 class LatencyEstimate:
-    """The compute latency the next frame is expected to take: the median of the last
-    ``window`` measured (one stall, such as an episode's first frame while the solvers warm up,
-    does not move it); the smallest so far until three are in; capped at ``cap_ns``."""
+    """The compute latency a frame is expected to take, from what it has taken so far (the
+    wait for its boxes: known when the policy starts) plus the policy's decision time, the
+    median of the last ``window`` measured (one stall, such as an episode's first frame while
+    the solvers warm up, does not move it; none until three are in); capped at ``cap_ns``."""
 
     def __init__(self, window: int = 5, cap_ns: int = 500_000_000):
         self._recent: deque[int] = deque(maxlen=window)
         self.cap_ns = cap_ns
 
-    def add(self, latency_ns: int) -> None:
-        self._recent.append(max(0, int(latency_ns)))
+    def add(self, decide_ns: int) -> None:
+        """One frame's decision time (policy start to command out), ns."""
+        self._recent.append(max(0, int(decide_ns)))
 
-    def expected_ns(self) -> int:
-        if not self._recent:
-            return 0
+    def expected_ns(self, elapsed_ns: int = 0) -> int:
+        """The latency of a frame whose policy starts ``elapsed_ns`` after its odometry arrived."""
         r = sorted(self._recent)
-        return min(self.cap_ns, r[len(r) // 2] if len(r) >= 3 else r[0])
+        decide = r[len(r) // 2] if len(r) >= 3 else 0
+        return min(self.cap_ns, max(0, int(elapsed_ns)) + decide)
 
 
 #: How many messages by stamp the node keeps per input (boxes, BEV); resim keeps the same.
@@ -339,13 +343,15 @@ class ControllerNode:
             return
         measure = cfg.compensate_latency and received_ns is not None
         if measure:
-            frame.latency_ns = self.latency.expected_ns()
+            started = time.time_ns()
+            frame.latency_ns = self.latency.expected_ns(started - received_ns)
         decision = self.policy.decide(frame)
         self.frames += 1
         took = 0
         if measure:  # (publishing takes well under a millisecond)
-            took = max(1, time.time_ns() - received_ns)
-            self.latency.add(took)
+            done = time.time_ns()
+            took = max(1, done - received_ns)
+            self.latency.add(done - started)
             if hasattr(self.policy, "command_sent"):
                 self.policy.command_sent(stamp, decision.command, took)
         self._publish(stamp, decision, frame.latency_ns, took)

@@ -3,8 +3,8 @@
 controller -> Zenoh -> bridge -> vcan0 -> ECU -> plant/actuation -> twin -> plant/state -> ECU
 -> vcan0 -> bridge -> odom -> controller. On the host: a router, the twin in plant mode under
 ``/car`` and the controller (``icoil drive --mode co --ns /car --boxes ground-truth
---actuation-delay 0.1 --no-latency-compensation``: the sim command but the namespace and the
-loop's delay, which covers the controller's compute too). The bridge
+--actuation-delay 0.1``: the sim command but the namespace and the loop's delay, which covers
+the controller's compute too). The bridge
 and the ECU run on vcan0: directly where the kernel has vcan, otherwise inside a virtme-ng VM
 (qemu, software emulation) as Zenoh clients of the host's router, reached through qemu's user
 network (docs/hil.md). Exit 0 on a successful park;
@@ -288,8 +288,7 @@ def run(args: argparse.Namespace) -> tuple[int, dict | None]:
         if args.record:
             start("recorder", icoil("record", str(Path(args.record).resolve()), *z))
         start("controller", icoil("drive", "--mode", "co", "--ns", NS, "--boxes", "ground-truth",
-                                  "--actuation-delay", str(args.actuation_delay),
-                                  "--no-latency-compensation", *z))  # the 0.1 s covers the compute
+                                  "--actuation-delay", str(args.actuation_delay), *z))
         if not _wait_for_node(router_ep, f"{NS}/icoil_co", 120):
             raise HILError(f"the controller did not come up; logs in {run_dir}")
         from keyspace import msgs, topics

@@ -86,10 +86,8 @@ def test_nan_box_is_rejected_and_the_node_goes_on(zenoh_config):
 
 
 def test_box_source_only_picks_the_topic(zenoh_config):
-    # (without the measured-latency prediction, which would make the two runs' commands differ
-    # by their compute times)
-    a, _ = drive_frames(zenoh_config, "ground-truth", n=3, compensate_latency=False)
-    b, _ = drive_frames(zenoh_config, "perception", n=3, compensate_latency=False)
+    a, _ = drive_frames(zenoh_config, "ground-truth", n=3)
+    b, _ = drive_frames(zenoh_config, "perception", n=3)
     key = lambda c: (round(c.throttle, 3), round(c.steer, 3), round(c.brake, 3), c.reverse)  # noqa: E731
     assert [key(c) for c in a] == [key(c) for c in b]
 
@@ -127,21 +125,22 @@ class SlowCO(COPolicy):
 
 
 def test_the_node_measures_its_compute_latency_and_co_predicts_over_it(zenoh_config):
-    """Each frame's odometry-in to command-out time is measured and handed to CO twice: as the
-    expected latency of the next frames (the median of the last five; the smallest until three
-    are in) and as the time the sent command acts (``record_sent``), so the MPC starts from
-    where the car will be when its command acts."""
+    """With ``compensate_latency`` each frame's odometry-in to command-out time is measured and
+    handed to CO twice: before it decides, as the expected latency (the time the frame has
+    waited so far plus the median of the recent decision times, once three are timed), and after, as the time the
+    sent command acts (``record_sent``), so the MPC starts from where the car will be when its
+    command acts."""
     slow = SlowCO(0.08)
-    cmds, ctl = drive_frames(zenoh_config, "ground-truth", n=6, policy=slow)
+    cmds, ctl = drive_frames(zenoh_config, "ground-truth", n=6, policy=slow, compensate_latency=True)
     assert len(slow.sent) == 6 and [s for s, _ in slow.sent] == [(i + 1) * 50_000_000 for i in range(6)]
     measured = [lat for _, lat in slow.sent]
     assert all(0.08e9 <= m < 0.5e9 for m in measured), measured
-    assert slow.expected[0] == 0  # nothing measured yet
-    assert slow.expected[1] == measured[0] and slow.expected[2] == min(measured[:2])
-    assert slow.expected[5] == sorted(measured[:5])[2]
+    assert all(e < 0.05e9 for e in slow.expected[:3])  # under three decisions timed: the frame's own wait
+    for e, m in zip(slow.expected[3:], measured[3:]):  # then the wait + the median decision time
+        assert 0.08e9 <= e and abs(e - m) < 0.04e9, (slow.expected, measured)
     # CO's record of the commands in flight: each acts at its stamp + the measured latency
     acts = {s: a for s, a, _ in slow.controller._sent}
     assert acts[6 * 50_000_000] == 6 * 50_000_000 + measured[5]
-    off = SlowCO(0.0)
-    drive_frames(zenoh_config, "ground-truth", n=3, policy=off, compensate_latency=False)
+    off = SlowCO(0.0)  # the default: nothing measured, nothing predicted
+    drive_frames(zenoh_config, "ground-truth", n=3, policy=off)
     assert off.expected == [0, 0, 0] and off.sent == []
