@@ -133,6 +133,9 @@ def build_demo_parser() -> argparse.ArgumentParser:
                         "or the twin's ground truth")
     p.add_argument("--no-record", action="store_true", help="do not write demo.mcap")
     p.add_argument("--no-cameras", action="store_true", help="the twin renders no cameras (faster)")
+    p.add_argument("--latency-compensation", action="store_true",
+                   help="the controller predicts over its measured compute latency (icoil drive "
+                        "--latency-compensation)")
     add_zenoh_args(p)
     add_log_args(p)
     return p
@@ -178,7 +181,8 @@ def demo_main(argv: list[str] | None = None) -> int:
             try:
                 if needs_perception:  # CO's boxes, or the BEV that IL reads
                     procs.append(_spawn(["perceive", "--ns", ns, *zargs]))
-                procs.append(_spawn(["drive", "--mode", args.mode, "--ns", ns, "--boxes", args.boxes, *zargs]))
+                lat = ["--latency-compensation"] if args.latency_compensation else []
+                procs.append(_spawn(["drive", "--mode", args.mode, "--ns", ns, "--boxes", args.boxes, *lat, *zargs]))
                 # the twin starts when the controller (and perception) listen: the task of frame 0
                 # would be lost to a controller still loading its model
                 from keyspace import topics

@@ -27,10 +27,12 @@ REV_SPEED = "tracking.rev_speed_mps=0.15"
 
 @pytest.fixture(scope="module")
 def demo_mcap(tmp_path_factory):
-    """`icoil demo` (easy, seed 3, no cameras) on its own router: about 7 s."""
+    """`icoil demo` (easy, seed 3, no cameras, the controller predicting over its measured
+    latency: the re-runs must replay it) on its own router: about 7 s."""
     out = tmp_path_factory.mktemp("demo")
     proc = subprocess.run([sys.executable, "-m", "keyspace.cli_main", "demo", "--out", str(out), "--level", "easy",
-                           "--seed", "3", "--no-cameras", "--mode", "co", "--boxes", "ground-truth", "--connect", f"tcp/127.0.0.1:{free_port()}"],
+                           "--seed", "3", "--no-cameras", "--mode", "co", "--boxes", "ground-truth",
+                           "--latency-compensation", "--connect", f"tcp/127.0.0.1:{free_port()}"],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr[-3000:]
     return out / "demo.mcap"
