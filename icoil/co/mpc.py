@@ -21,7 +21,11 @@ Every solver call is bounded by ``max_solve_s`` of wall time (IPOPT also gets it
 ``max_wall_time``): FATROP has no time limit, and once, under perception boxes, it spent 20+
 minutes in one restoration phase despite ``max_iter``. A call past the bound is abandoned
 (:mod:`icoil.co.deadline`), returns status ``solver_timeout`` (the controller brakes), and that
-solver is not used again by this MPC: the other one takes over. ``solver_timeouts`` counts them.
+solver's memory is not touched again: the other one takes over, and ``solver_retry_s`` later a
+fresh instance of the dropped one is built (at most ``max_abandoned_calls`` abandoned calls in
+all). ``solver_timeouts`` counts them. Until session 10 a dropped solver never came back: on a
+host loaded past the 1 s bound both went in one episode and the controller answered
+``no_solver`` (brake) for every later episode of its process (bench hard 1202-1206, 5 x 60 s).
 """
 
 from __future__ import annotations
@@ -75,6 +79,10 @@ class MPCConfig:
     mu_init: float = 1e-4
     jit: bool = False               # compile the NLP functions to C (needs a C compiler)
     max_solve_s: float | None = 1.0  # wall-clock bound on one solver call (None: unbounded)
+    # a solver dropped after a timeout is built afresh this long after (wall s), while fewer
+    # than max_abandoned_calls calls have been abandoned in all (each may go on burning a core)
+    solver_retry_s: float = 5.0
+    max_abandoned_calls: int = 8
     # A box reaching at most this far into the car at the start is taken for what it must be, a
     # perception error (the car is not touching it: contact ends the episode, or hits the real
     # car): the pair is held to "no deeper than now", so the car may back away from it. Deeper
@@ -206,6 +214,7 @@ class MPC:
         self._warm: np.ndarray | None = None   # (H+1, NX+NU) last accepted solution
         self._runner = DeadlineRunner("mpc-solve")
         self.benched: set[str] = set()            # solvers dropped after a timeout
+        self._benched_at: dict[str, float] = {}   # name -> time.monotonic() when dropped
         self.solver_timeouts = 0
 
     def reset(self) -> None:
@@ -224,6 +233,17 @@ class MPC:
             log.info("built %s MPC for %d obstacles in %.2f s", solver, bucket,
                      time.perf_counter() - t0)
         return self._problems[key]
+
+    def _retry_benched(self) -> None:
+        """Bring back a solver dropped ``solver_retry_s`` ago (a fresh instance is built when
+        next used), unless too many calls have been abandoned already."""
+        if self._runner.abandoned >= self.cfg.max_abandoned_calls:
+            return
+        now = time.monotonic()
+        for name in [n for n in self.benched if now - self._benched_at.get(n, now) >= self.cfg.solver_retry_s]:
+            self.benched.discard(name)
+            log.warning("MPC %s dropped %.0f s ago: building it afresh (%d calls abandoned so far)",
+                        name, now - self._benched_at.pop(name), self._runner.abandoned)
 
     def _solver_order(self, solver: str | None) -> list[str]:
         """``solver`` alone when named; else the configured one, then its fallback."""
@@ -316,6 +336,7 @@ class MPC:
             self.reset()
             return MPCResult(False, "pedestrian_within_d_safe", *empty, time.perf_counter() - t0, "none",
                              len(rows))
+        self._retry_benched()
         order = [n for n in self._solver_order(solver) if n not in self.benched]
         if not order:
             return MPCResult(False, "no_solver", *empty, time.perf_counter() - t0, "none", len(rows))
@@ -398,10 +419,11 @@ class MPC:
             # the abandoned call still owns this solver's memory: never touch it again
             self.solver_timeouts += 1
             self.benched.add(name)
+            self._benched_at[name] = time.monotonic()
             for key in [k for k in self._problems if k[0] == name]:
                 del self._problems[key]
-            log.error("MPC %s solve timed out (%d obstacles, state %s): %s; %s is not used again",
-                      name, len(rows), np.round(state, 3).tolist(), exc, name)
+            log.error("MPC %s solve timed out (%d obstacles, state %s): %s; %s is dropped (a fresh one "
+                      "in %.0f s)", name, len(rows), np.round(state, 3).tolist(), exc, name, self.cfg.solver_retry_s)
             return MPCResult(False, "solver_timeout", np.zeros((H + 1, NX)), np.zeros((H, NU)),
                              time.perf_counter() - t0, name, len(rows))
         except RuntimeError as exc:   # CasADi raises on NaN in user functions

@@ -1,6 +1,7 @@
 """The MPC: constraints hold on returned plans; bad starts give the safe fallback."""
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -214,6 +215,36 @@ def test_a_solve_past_its_wall_time_bound_is_abandoned_and_the_other_solver_take
     assert m.benched == {"fatrop", "ipopt"}
     res = m.solve(state, ref, boxes, LOT)
     assert not res.ok and res.status == "no_solver"     # the controller brakes on not-ok
+
+
+def test_a_dropped_solver_is_built_afresh_after_the_retry_time():
+    """A host loaded past the bound once must not leave the controller without a solver for
+    good (bench hard 1202-1206: both dropped, every later episode of the process braked for
+    60 s): ``solver_retry_s`` later a fresh instance answers; past ``max_abandoned_calls``
+    abandoned calls it does not come back."""
+    import dataclasses
+
+    boxes, state, ref = [parked_car(3)], np.array([0.6, 1.4, 0.0, 0.0, 0.0]), straight_ref(0.6, 1.4)
+    m = MPC(MPCConfig(max_solve_s=1e-6, solver_retry_s=0.3, max_abandoned_calls=3))
+
+    def drop_both():  # (one call may time out on both: the fallback runs within the same call)
+        for _ in range(3):
+            if m.benched == {"fatrop", "ipopt"}:
+                break
+            assert m.solve(state, ref, boxes, LOT).status == "solver_timeout"
+        assert m.benched == {"fatrop", "ipopt"}
+        assert m.solve(state, ref, boxes, LOT).status == "no_solver"
+    drop_both()
+    assert m._runner.abandoned == 2
+    time.sleep(0.35)
+    m.cfg = dataclasses.replace(m.cfg, max_solve_s=30.0)              # the load has passed
+    res = m.solve(state, ref, boxes, LOT)
+    assert res.ok and res.solver == "fatrop" and m.benched == set()   # both back, fresh
+    m.cfg = dataclasses.replace(m.cfg, max_solve_s=1e-6)
+    drop_both()
+    assert m._runner.abandoned == 4
+    time.sleep(0.35)
+    assert m.solve(state, ref, boxes, LOT).status == "no_solver"       # too many abandoned: not again
 
 
 def test_the_controller_does_not_switch_to_the_next_segment_far_from_the_cusp():
