@@ -213,8 +213,7 @@ class MPC:
         self._problems: dict[tuple[str, int], _Problem] = {}
         self._warm: np.ndarray | None = None   # (H+1, NX+NU) last accepted solution
         self._runner = DeadlineRunner("mpc-solve")
-        self.benched: set[str] = set()            # solvers dropped after a timeout
-        self._benched_at: dict[str, float] = {}   # name -> time.monotonic() when dropped
+        self._benched_at: dict[str, float] = {}   # solvers dropped after a timeout -> time.monotonic() then
         self.solver_timeouts = 0
 
     def reset(self) -> None:
@@ -234,16 +233,22 @@ class MPC:
                      time.perf_counter() - t0)
         return self._problems[key]
 
+    @property
+    def benched(self) -> set[str]:
+        """The solvers dropped after a timeout and not yet brought back."""
+        return set(self._benched_at)
+
     def _retry_benched(self) -> None:
         """Bring back a solver dropped ``solver_retry_s`` ago (a fresh instance is built when
         next used), unless too many calls have been abandoned already."""
-        if self._runner.abandoned >= self.cfg.max_abandoned_calls:
+        if not self._benched_at or self._runner.abandoned >= self.cfg.max_abandoned_calls:
             return
         now = time.monotonic()
-        for name in [n for n in self.benched if now - self._benched_at.get(n, now) >= self.cfg.solver_retry_s]:
-            self.benched.discard(name)
-            log.warning("MPC %s dropped %.0f s ago: building it afresh (%d calls abandoned so far)",
-                        name, now - self._benched_at.pop(name), self._runner.abandoned)
+        for name, at in list(self._benched_at.items()):
+            if now - at >= self.cfg.solver_retry_s:
+                del self._benched_at[name]
+                log.warning("MPC %s dropped %.0f s ago: building it afresh (%d calls abandoned so far)",
+                            name, now - at, self._runner.abandoned)
 
     def _solver_order(self, solver: str | None) -> list[str]:
         """``solver`` alone when named; else the configured one, then its fallback."""
@@ -337,7 +342,7 @@ class MPC:
             return MPCResult(False, "pedestrian_within_d_safe", *empty, time.perf_counter() - t0, "none",
                              len(rows))
         self._retry_benched()
-        order = [n for n in self._solver_order(solver) if n not in self.benched]
+        order = [n for n in self._solver_order(solver) if n not in self._benched_at]
         if not order:
             return MPCResult(False, "no_solver", *empty, time.perf_counter() - t0, "none", len(rows))
         # pairs relaxed by _relax_close_pairs are held to "no closer than at the start" (no
@@ -418,7 +423,6 @@ class MPC:
         except SolveTimeoutError as exc:
             # the abandoned call still owns this solver's memory: never touch it again
             self.solver_timeouts += 1
-            self.benched.add(name)
             self._benched_at[name] = time.monotonic()
             for key in [k for k in self._problems if k[0] == name]:
                 del self._problems[key]

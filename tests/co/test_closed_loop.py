@@ -1,6 +1,5 @@
 """Closed loop on the numpy plant (a test double of the twin): CO parks in slot 5."""
 
-import collections
 import math
 
 import pytest
@@ -88,20 +87,10 @@ def test_parks_from_a_start_4_cm_off_the_goals_neighbour():
 
 def run_delayed(start, frames, delay_s, max_s=40.0):
     """The plant applies each command ``frames`` control periods late (the vcan HIL loop:
-    controller -> Zenoh -> emulated guest -> CAN -> ECU -> twin frame)."""
-    task = ParkingTask(goal=slot_goal(5), lot=LOT)
-    ctl, plant = COController(COConfig(actuation_delay_s=delay_s)), BicyclePlant(*start)
-    queue = collections.deque([BRAKE] * frames)
-    worst, st = math.inf, None
-    for i in range(int(max_s / 0.05)):
-        cmd, st = ctl.step(i * 50_000_000, plant.state, BOXES, task)
-        queue.append(cmd)
-        plant.step(queue.popleft(), 0.05)
-        worst = min(worst, float(footprint_clearance(FP, plant.x, plant.y, plant.yaw, boxes_to_rows(BOXES))),
-                    float(wall_clearance(FP, plant.x, plant.y, plant.yaw, LOT)))
-        if st.phase == "parked":
-            break
-    return plant, st, worst, task.goal
+    controller -> Zenoh -> emulated guest -> CAN -> ECU -> twin frame); the controller assumes
+    ``actuation_delay_s`` = ``delay_s``."""
+    return run_lockstep(start, lambda i: 50 * frames, compensate=False, max_s=max_s,
+                        config=COConfig(actuation_delay_s=delay_s))
 
 
 @pytest.mark.parametrize("start", [(-1.8, 1.1, 0.1), (-1.2, 1.25, 0.26)])
@@ -126,14 +115,14 @@ def test_the_delay_compensation_tolerates_a_frame_of_mismatch():
         assert worst > 0.06
 
 
-def run_lockstep(start, latency_ms, compensate: bool, max_s=40.0):
+def run_lockstep(start, latency_ms, compensate: bool, max_s=40.0, config=COConfig()):
     """The lockstep twin's timing on the numpy plant: the command for frame i acts
     ``latency_ms(i)`` after the frame (the controller's measured compute time; a newer command
     supersedes one still in flight, ``twin.node.due_command``). With ``compensate`` the
     controller is told the latency as the node measures it: the expected one before it decides
     (``LatencyEstimate``), the actual one when the command went out."""
     task = ParkingTask(goal=slot_goal(5), lot=LOT)
-    ctl, plant, est = COController(), BicyclePlant(*start), LatencyEstimate()
+    ctl, plant, est = COController(config), BicyclePlant(*start), LatencyEstimate()
     pending, acting, worst, st = [], BRAKE, math.inf, None
     for i in range(int(max_s / 0.05)):
         t, lat = i * 50_000_000, int(latency_ms(i) * 1e6)
