@@ -20,6 +20,7 @@ import math
 import threading
 import time
 from collections import OrderedDict, deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -76,9 +77,11 @@ class EpisodeStats:
     mode_frames: dict = field(default_factory=dict)  # mode -> frames
     il_times_s: list = field(default_factory=list)
     co_times_s: list = field(default_factory=list)
+    late_frames: int = 0  # answered by the deadline brake
 
-    def add(self, d: "Decision") -> None:
+    def add(self, d: "Decision", late: bool = False) -> None:
         self.frames += 1
+        self.late_frames += int(late)
         self.mode_frames[d.mode] = self.mode_frames.get(d.mode, 0) + 1
         if d.il_time_s > 0:
             self.il_times_s.append(d.il_time_s)
@@ -92,7 +95,7 @@ class EpisodeStats:
         return {"frames": self.frames, "mode_share": {"il": self.mode_frames.get(0, 0) / n,
                                                        "co": self.mode_frames.get(1, 0) / n},
                 "il_hz": 1.0 / il if il else None, "co_hz": 1.0 / co if co else None,
-                "il_mean_s": il, "co_mean_s": co}
+                "il_mean_s": il, "co_mean_s": co, "late_frames": self.late_frames}
 
 
 class Policy(Protocol):
@@ -116,6 +119,121 @@ class ControllerNodeConfig:
     # "Compute latency"); icoil drive --latency-compensation
     compensate_latency: bool = False
     max_latency_s: float = 0.5  # the estimate is capped here
+    # A frame's command is due this long (wall s) after its odometry arrived. A decision still
+    # running then (on a loaded host a failing CO solve took 170-290 ms beside a parked car, and
+    # the car drove on under the old command until it hit: bench seed 1207) is answered with a
+    # brake at once, steering held; its own command, computed from a state that old, is not sent
+    # (its status is, detail "late: ..."). None: no deadline (docs/co.md "Answer deadline").
+    answer_deadline_s: float | None = 0.2
+
+
+class AnswerDeadline:
+    """The frames' answer deadlines, watched on a thread of its own.
+
+    ``arrived(stamp, ...)`` (the odometry callback) starts a frame's clock; a frame still open
+    ``deadline_s`` later is answered by ``fire(stamp)`` (the node's brake) on this thread. The
+    controller loop calls ``begin(stamp)`` when it picks a frame (False: the deadline answered it
+    already) and ``finish(stamp, publish)`` when its decision is ready: ``publish()`` runs (under
+    the lock, so no brake goes out in between) unless the deadline answered this frame or a
+    newer one already, and the result says whether it ran. ``finish`` closes the frame and every
+    frame that arrived before it: a newer answer supersedes them (the car keeps the newest
+    command), so a frame the loop never picked, busy with another, is braked only while nothing
+    newer has been answered. ``drain()`` -> the brakes sent since the last drain,
+    [(stamp, command, sent time_ns, arrived time_ns)].
+    """
+
+    def __init__(self, deadline_s: float, fire: Callable[[int], Command]):
+        self.deadline_s = float(deadline_s)
+        self._fire = fire
+        self._cond = threading.Condition()
+        self._seq = 0
+        self._open: OrderedDict[int, tuple[float, int, int]] = OrderedDict()  # stamp -> (due, arrived ns, seq)
+        self._fired: OrderedDict[int, int] = OrderedDict()  # stamp -> seq, the last 256
+        self._last_fired_seq = 0
+        self._closed_stamp: int | None = None  # the last frame finished
+        self._sent: list[tuple[int, Command, int, int]] = []
+        self._closed = False
+        self._thread = threading.Thread(target=self._loop, daemon=True, name="answer-deadline")
+        self._thread.start()
+
+    def arrived(self, stamp: int, arrived_ns: int | None = None, age_s: float = 0.0) -> None:
+        """Frame ``stamp``'s odometry arrived (at wall time ``arrived_ns``, ``age_s`` ago)."""
+        with self._cond:
+            if self._closed_stamp is not None and frame_order(self._closed_stamp, stamp) == "reset":
+                # a new episode: its stamps start again from 0, the last one's are no answers to them
+                self._open.clear()
+                self._fired.clear()   # (its brakes not drained yet stay: the loop settles them first)
+                self._closed_stamp = None
+            if stamp in self._open or stamp in self._fired or frame_order(self._closed_stamp, stamp) == "old":
+                return  # (a repeat, or older than a frame answered already: the loop skips it too)
+            self._seq += 1
+            self._open[stamp] = (time.monotonic() + self.deadline_s - age_s,
+                                 time.time_ns() if arrived_ns is None else int(arrived_ns), self._seq)
+            self._cond.notify()
+
+    def begin(self, stamp: int, arrived_ns: int | None = None, age_s: float = 0.0) -> bool:
+        self.arrived(stamp, arrived_ns, age_s)  # (the loop may see the message before the callback ran)
+        with self._cond:
+            return stamp not in self._fired
+
+    def finish(self, stamp: int, publish: Callable[[], Any] | None = None) -> bool:
+        with self._cond:
+            seq = self._open[stamp][2] if stamp in self._open else self._fired.get(stamp, 0)
+            ok = stamp not in self._fired and (seq == 0 or self._last_fired_seq < seq)
+            if ok and publish is not None:
+                publish()
+            if stamp in self._open:
+                while self._open:
+                    if self._open.popitem(last=False)[0] == stamp:
+                        break
+            self._closed_stamp = stamp
+            return ok
+
+    def drain(self) -> list[tuple[int, Command, int, int]]:
+        with self._cond:
+            out, self._sent = self._sent, []
+            return out
+
+    def _loop(self) -> None:
+        with self._cond:
+            while not self._closed:
+                if not self._open:
+                    self._cond.wait()
+                    continue
+                stamp, (due, arrived_ns, seq) = next(iter(self._open.items()))
+                left = due - time.monotonic()
+                if left > 0:
+                    self._cond.wait(left)
+                    continue
+                del self._open[stamp]
+                self._fired[stamp], self._last_fired_seq = seq, seq
+                while len(self._fired) > 256:
+                    self._fired.popitem(last=False)
+                try:  # under the lock: no newer answer goes out before this brake
+                    cmd = self._fire(stamp)
+                except Exception as exc:  # (the publisher closing at shutdown)
+                    log.error("answer deadline: the brake for %d was not sent: %s", stamp, exc)
+                    continue
+                self._sent.append((stamp, cmd, time.time_ns(), arrived_ns))
+
+    def close(self) -> None:
+        with self._cond:
+            self._closed = True
+            self._cond.notify()
+
+
+#: The status detail's prefix on a frame answered by the deadline brake (resim reads it); on a
+#: frame braked before the loop decided it at all, the whole detail is NOT_DECIDED.
+LATE = "late: "
+NOT_DECIDED = LATE + "not decided (the controller was busy)"
+
+
+def deadline_brake(last: Command | None) -> Command:
+    """The command sent when a frame's answer is late: full brake, the last command's steering
+    and gear held (turning the wheels back while braking moves the car off its path)."""
+    if last is None:
+        return BRAKE
+    return Command(throttle=0.0, steer=last.steer, brake=1.0, reverse=last.reverse)
 
 
 class LatencyEstimate:
@@ -252,7 +370,12 @@ class ControllerNode:
         self.boxes_by_stamp = StampBuffer(keep=BOXES_KEEP)
         self.bev_by_stamp = StampBuffer(keep=BEV_KEEP)
         self.estimator = BoxVelocityEstimator()
-        self.s_odom = node.create_subscription(topics.ODOM.resolve(ns), topics.ODOM.typename)
+        self._last_command: Command | None = None
+        self.late_answers = 0  # frames braked at the answer deadline
+        self._deadline = (AnswerDeadline(cfg.answer_deadline_s, self._deadline_brake)
+                          if cfg.answer_deadline_s is not None else None)
+        self.s_odom = node.create_subscription(topics.ODOM.resolve(ns), topics.ODOM.typename,
+                                               self._odom_arrived if self._deadline is not None else None)
         self.s_boxes = node.create_subscription(box_spec.resolve(ns), box_spec.typename, self.boxes_by_stamp.add)
         self.s_task = node.create_subscription(topics.PARKING_TASK.resolve(ns), topics.PARKING_TASK.typename)
         self.s_bev = (node.create_subscription(topics.BEV_IMAGE.resolve(ns), topics.BEV_IMAGE.typename,
@@ -286,6 +409,36 @@ class ControllerNode:
 
     def stop(self) -> None:
         self._stop.set()
+        if self._deadline is not None:
+            self._deadline.close()
+
+    def _odom_arrived(self, msg, info) -> None:
+        """(Zenoh thread) a frame's clock starts when its odometry arrives."""
+        self._deadline.arrived(msgs.stamp_ns(msg.header), info.receive_time_ns)
+
+    def _deadline_brake(self, stamp: int) -> Command:
+        """(The deadline's thread) the brake for a frame not answered in time."""
+        self.late_answers += 1
+        return self._publish_command(stamp, deadline_brake(self._last_command))
+
+    def _settle_late(self, deciding: int | None = None):
+        """The brakes the deadline sent: CO is told what the car got, and each frame the loop did
+        not decide gets its status (``NOT_DECIDED``). Returns the one for ``deciding``, if any."""
+        mine = None
+        drained = self._deadline.drain() if self._deadline is not None else []
+        for stamp, cmd, at, arrived in drained:
+            took = max(1, at - arrived)
+            if stamp == deciding:
+                mine = (cmd, took)
+                continue
+            if hasattr(self.policy, "command_sent"):
+                self.policy.command_sent(stamp, cmd, took)
+            self._publish(stamp, Decision(command=cmd, mode=2, detail=NOT_DECIDED), 0, took, command=False, late=True)
+        if drained:
+            self._warn.warning("%d frame(s) braked at the answer deadline (%.0f ms) so far: the controller "
+                               "is too slow for this host's load", self.late_answers,
+                               1e3 * self.config.answer_deadline_s)
+        return mine
 
     def run(self, max_frames: int | None = None) -> None:
         seen = 0
@@ -314,9 +467,11 @@ class ControllerNode:
         order = frame_order(self._last_stamp, stamp)
         if order == "reset":
             log.info("odometry went back in time: a new episode; resetting the controller")
+            self._settle_late()  # the last episode's late frames, told before it closes
             self.end_episode()
             self.policy.reset()
             self.estimator.reset()
+            self._last_command = None
             # the last episode's boxes and BEVs are stamped later than this frame: never use them
             horizon = stamp + int(cfg.same_clock_s * 1e9)
             self.boxes_by_stamp.drop_after(horizon)
@@ -325,6 +480,39 @@ class ControllerNode:
         elif order == "old":
             return
         self._last_stamp = stamp
+        arrived = received_ns if received_ns is not None else time.time_ns()
+        dl = self._deadline
+        if dl is not None:
+            is_open = dl.begin(stamp, arrived, (time.time_ns() - arrived) / 1e9)
+            self._settle_late()  # frames braked while the loop was busy before this one
+            if not is_open:        # this one too, before the loop got to it: nothing to decide
+                dl.finish(stamp)
+                return
+        try:
+            decision, expected, took = self._decide(odom, stamp, arrived, received_ns is not None)
+        except BaseException:
+            if dl is not None:  # run() answers it with a brake, unless the deadline did
+                dl.finish(stamp)
+                self._settle_late()
+            raise
+        sent = dl is None or dl.finish(stamp, lambda: self._publish_command(stamp, decision.command))
+        if not sent:
+            mine = self._settle_late(deciding=stamp)
+            brake, took = mine if mine is not None else (deadline_brake(self._last_command), max(1, took))
+            decision.command = brake  # what the car got
+            decision.detail = f"{LATE}{decision.detail}"
+            if hasattr(self.policy, "command_sent"):  # CO predicts from what the car really got
+                self.policy.command_sent(stamp, brake, took)
+        elif took and hasattr(self.policy, "command_sent"):  # (publishing takes well under a ms)
+            self.policy.command_sent(stamp, decision.command, took)
+        self._publish(stamp, decision, expected, took, command=dl is None, late=not sent)
+        if decision.path is not None:
+            self._publish_path(stamp, decision.path)
+
+    def _decide(self, odom, stamp: int, arrived: int, timed: bool) -> tuple[Decision, int, int]:
+        """The frame's inputs gathered and the policy's decision -> (decision, expected latency,
+        measured latency ns; both 0 unless the latency is compensated)."""
+        cfg = self.config
         task = self._current_task()
         boxes_msg, exact, bev = None, False, None
         if task is None:
@@ -339,24 +527,20 @@ class ControllerNode:
                 self.stale_inputs += 1
         frame = assemble_frame(odom, task, boxes_msg, exact, bev, self.estimator)
         if isinstance(frame, Decision):
-            self._publish(stamp, frame)
-            return
-        measure = cfg.compensate_latency and received_ns is not None
+            return frame, 0, 0
+        measure = cfg.compensate_latency and timed
+        started = time.time_ns()
         if measure:
-            started = time.time_ns()
-            frame.latency_ns = self.latency.expected_ns(started - received_ns)
+            frame.latency_ns = self.latency.expected_ns(started - arrived)
+            if cfg.answer_deadline_s is not None:  # it is answered by then, one way or the other
+                frame.latency_ns = min(frame.latency_ns, int(cfg.answer_deadline_s * 1e9))
         decision = self.policy.decide(frame)
         self.frames += 1
-        took = 0
-        if measure:  # (publishing takes well under a millisecond)
-            done = time.time_ns()
-            took = max(1, done - received_ns)
-            self.latency.add(done - started)
-            if hasattr(self.policy, "command_sent"):
-                self.policy.command_sent(stamp, decision.command, took)
-        self._publish(stamp, decision, frame.latency_ns, took)
-        if decision.path is not None:
-            self._publish_path(stamp, decision.path)
+        if not measure:
+            return decision, 0, 0
+        done = time.time_ns()
+        self.latency.add(done - started)
+        return decision, frame.latency_ns, max(1, done - arrived)
 
     @property
     def bad_task(self) -> int:
@@ -376,10 +560,17 @@ class ControllerNode:
             self._warn.warning("%s", exc)
             return self._task_input.task
 
-    def _publish(self, stamp: int, d: Decision, expected_latency_ns: int = 0, latency_ns: int = 0) -> None:
-        c = d.command
+    def _publish_command(self, stamp: int, c: Command) -> Command:
         self.p_cmd.publish(msgs.vehicle_control(stamp, throttle=c.throttle, steer=c.steer, brake=c.brake,
                                                 reverse=c.reverse, hand_brake=c.hand_brake), stamp)
+        self._last_command = c
+        return c
+
+    def _publish(self, stamp: int, d: Decision, expected_latency_ns: int = 0, latency_ns: int = 0,
+                 command: bool = True, late: bool = False) -> None:
+        """The decision's command (unless it went out already) and its status."""
+        if command:
+            self._publish_command(stamp, d.command)
         CS = msgs.T("icoil_msgs/msg/ControllerStatus")
         f = lambda v: float(v) if v is not None and math.isfinite(v) else 0.0  # noqa: E731
         self.p_status.publish(CS(
@@ -388,7 +579,7 @@ class ControllerNode:
             entropy=f(d.entropy), il_solve_time_s=f(d.il_time_s), co_solve_time_s=f(d.co_time_s),
             frame_stamp_ns=stamp, expected_latency_ns=int(expected_latency_ns), latency_ns=int(latency_ns),
             detail=d.detail), stamp)
-        self._episode.add(d)
+        self._episode.add(d, late=late)
         if self.keep_decisions:
             self.decisions.append((stamp, d))
             del self.decisions[:-self.keep_decisions]
@@ -402,7 +593,8 @@ class ControllerNode:
     def _diagnostics(self, stamp: int) -> None:
         values = {"frames": self.frames, "stale_inputs": self.stale_inputs, "invalid_boxes": self.estimator.invalid,
                   "bad_task": self.bad_task, "no_task_frames": self.no_task_frames, "errors": self.errors,
-                  "malformed_odom": self.s_odom.malformed, "malformed_boxes": self.s_boxes.malformed}
+                  "malformed_odom": self.s_odom.malformed, "malformed_boxes": self.s_boxes.malformed,
+                  "late_answers": self.late_answers}
         policy_counts = self.policy.counters() if hasattr(self.policy, "counters") else {}
         values.update(policy_counts)
         level = 0 if not (self.errors or self.estimator.invalid or self.bad_task

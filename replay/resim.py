@@ -12,7 +12,11 @@ node's own pieces (``frame_order``, ``TaskInput``, ``StampBuffer.pick``, ``assem
   wait: up to ``inputs_wait_s`` after the odometry for the message stamped like it when the
   stream runs on the same clock, else the newest (log times stand in for the node's receive
   times: exact in lockstep, where the stamps match; close in real time);
-* the policy runs in lockstep over the frames in order, with the node's reset rule.
+* the policy runs in lockstep over the frames in order, with the node's reset rule; a frame
+  the node answered late (status detail ``late: ...``: the brake it sent at its answer
+  deadline, ``ControllerNodeConfig.answer_deadline_s``) is answered with that brake again, so
+  the policy's record of what the car got stays the live one's; one braked before the node
+  decided it at all (``NOT_DECIDED``) is not decided here either.
 
 Each command is round-tripped through CDR (float32 on the wire) and compared field by field
 with the recorded one (:func:`replay.diff.diff_messages`). All times are integer ns: a
@@ -31,8 +35,8 @@ from keyspace import msgs, topics
 from keyspace.types import deserialize, serialize
 
 from icoil.co.lowlevel import BRAKE
-from icoil.controller_node import (BEV_KEEP, BOXES_KEEP, Decision, StampBuffer, TaskInput,
-                                   assemble_frame, frame_order)
+from icoil.controller_node import (BEV_KEEP, BOXES_KEEP, LATE, NOT_DECIDED, Decision, StampBuffer, TaskInput,
+                                   assemble_frame, deadline_brake, frame_order)
 from icoil.inputs import BoxVelocityEstimator
 
 from .diff import Divergence, diff_messages
@@ -247,6 +251,7 @@ def resim(rec: Recording, policy: Any, cfg: ResimConfig = ResimConfig(),
     estimator = BoxVelocityEstimator()
     task_input = TaskInput()
     last_stamp: int | None = None
+    last_command = None  # what the node sent last (a late frame's brake holds its steering)
     policy.reset()
     for f in recorded_frames(rec, cfg, needs_bev=bool(getattr(policy, "needs_bev", False))):
         if result.first_stamp_ns is None:
@@ -255,24 +260,37 @@ def resim(rec: Recording, policy: Any, cfg: ResimConfig = ResimConfig(),
         if order == "reset":
             policy.reset()
             estimator.reset()
+            last_command = None
         last_stamp = f.stamp_ns
         try:
             task = task_input.update(f.task_msg)
         except ValueError:
             task = task_input.task
         try:  # as ControllerNode.run: a failing frame brakes
-            out = assemble_frame(f.odom, task, f.boxes_msg if task is not None else None, f.exact,
-                                 f.bev, estimator)
-            if isinstance(out, Decision):
+            expected, took = f.recorded_latency_ns
+            out = None
+            if f.recorded_detail == NOT_DECIDED:  # braked at the deadline, never decided (nor its
+                decision = Decision(command=deadline_brake(last_command), mode=2, detail=NOT_DECIDED)
+                if hasattr(policy, "command_sent"):  # boxes given to the velocity estimator)
+                    policy.command_sent(f.stamp_ns, decision.command, took)
+            else:
+                out = assemble_frame(f.odom, task, f.boxes_msg if task is not None else None, f.exact,
+                                     f.bev, estimator)
+            if out is None:
+                pass
+            elif isinstance(out, Decision):
                 decision = out
             else:  # the latencies the live controller measured: its prediction, re-made
-                expected, took = f.recorded_latency_ns
                 out.latency_ns = expected
                 decision = policy.decide(out)
+                if f.recorded_detail.startswith(LATE):  # the live node braked at its deadline
+                    decision.command = deadline_brake(last_command)
+                    decision.detail = f"{LATE}{decision.detail}"
                 if took and hasattr(policy, "command_sent"):
                     policy.command_sent(f.stamp_ns, decision.command, took)
         except Exception as exc:
             decision = Decision(command=BRAKE, mode=2, detail=f"error: {exc}")
+        last_command = decision.command
         actual = command_msg(f.stamp_ns, decision)
         diff = diff_messages(f.expected, actual, cfg.tol, cfg.ignore)
         result.frames += 1

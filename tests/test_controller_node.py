@@ -24,3 +24,60 @@ def test_a_new_episode_never_gets_the_last_episodes_boxes():
     msg, exact, _ = buf.pick(stamp, 1.0)
     assert exact and msgs.odometry_state(msg)[0] == 2.0
     assert buf.drop_after(stamp + S) == 0                               # the new episode's stay
+
+
+def test_the_answer_deadline_brakes_frames_left_waiting_and_never_an_answered_frames_elders():
+    """The watchdog of icoil drive's answer deadline (ControllerNodeConfig.answer_deadline_s)."""
+    import time
+
+    from icoil.co.lowlevel import BRAKE
+    from icoil.controller_node import AnswerDeadline
+
+    fired, published = [], []
+    dl = AnswerDeadline(0.05, lambda s: fired.append(s) or BRAKE)
+    try:
+        dl.arrived(1 * S // 20)
+        assert dl.begin(1 * S // 20)               # the loop decides frame 1 ...
+        dl.arrived(2 * S // 20)                    # ... while frame 2 arrives
+        time.sleep(0.3)                            # a slow decision: both deadlines pass
+        assert fired == [S // 20, 2 * S // 20]     # each braked at its own deadline
+        assert not dl.finish(S // 20, lambda: published.append(1))   # frame 1's command dropped
+        assert not dl.begin(2 * S // 20)           # frame 2 was answered: nothing to decide
+        assert [s for s, *_ in dl.drain()] == [S // 20, 2 * S // 20] and dl.drain() == []
+        dl.arrived(2 * S // 20)                    # a repeat of an answered frame: no clock
+        slow = AnswerDeadline(0.3, lambda s: fired.append(s) or BRAKE)
+        try:
+            slow.arrived(3 * S // 20)
+            slow.arrived(4 * S // 20)              # the loop skips to the newest frame, answers it
+            assert slow.begin(4 * S // 20) and slow.finish(4 * S // 20, lambda: published.append(4))
+            slow.arrived(3 * S // 20)              # (late, out of order: older than the answer)
+            time.sleep(0.6)
+        finally:
+            slow.close()
+        assert published == [4] and fired == [S // 20, 2 * S // 20]  # frame 3 superseded: no brake
+    finally:
+        dl.close()
+
+
+def test_a_new_episode_reusing_the_last_ones_stamps_gets_its_own_deadlines():
+    """Every twin episode's stamps start again at 0.05 s: a stamp braked in the last episode is
+    no answer to the new episode's frame (bench hard 1207-1210 waited 10 s for such frames)."""
+    import time
+
+    from icoil.co.lowlevel import BRAKE
+    from icoil.controller_node import AnswerDeadline
+
+    fired = []
+    dl = AnswerDeadline(0.05, lambda s: fired.append(s) or BRAKE)
+    try:
+        for k in range(1, 4):                   # episode A: frames 1..3, all braked
+            dl.arrived(k * S // 20)
+            time.sleep(0.15)
+            assert not dl.finish(k * S // 20)
+        for k in range(4, 61):                  # ... on to 3 s, answered in time
+            assert dl.begin(k * S // 20) and dl.finish(k * S // 20)
+        assert dl.begin(S // 20)                # episode B's first frame: open, its own clock
+        time.sleep(0.15)
+        assert fired == [S // 20, 2 * S // 20, 3 * S // 20, S // 20]
+    finally:
+        dl.close()

@@ -9,7 +9,7 @@ from icoil.co.geometry import Box, Footprint, boxes_to_rows, footprint_clearance
 from icoil.co.lot import LOT, parked_car, slot_goal
 from icoil.co.lowlevel import BRAKE, Command
 from icoil.co.plant import BicyclePlant
-from icoil.controller_node import LatencyEstimate
+from icoil.controller_node import LatencyEstimate, deadline_brake
 from twin.node import due_command
 
 FP = Footprint()
@@ -115,18 +115,24 @@ def test_the_delay_compensation_tolerates_a_frame_of_mismatch():
         assert worst > 0.06
 
 
-def run_lockstep(start, latency_ms, compensate: bool, max_s=40.0, config=COConfig()):
+def run_lockstep(start, latency_ms, compensate: bool, max_s=40.0, config=COConfig(), deadline_ms=None):
     """The lockstep twin's timing on the numpy plant: the command for frame i acts
     ``latency_ms(i)`` after the frame (the controller's measured compute time; a newer command
     supersedes one still in flight, ``twin.node.due_command``). With ``compensate`` the
     controller is told the latency as the node measures it: the expected one before it decides
-    (``LatencyEstimate``), the actual one when the command went out."""
+    (``LatencyEstimate``), the actual one when the command went out. With ``deadline_ms`` an
+    answer later than that is the node's deadline brake, acting at the deadline (the node's
+    next frame then starts late too; not modelled here)."""
     task = ParkingTask(goal=slot_goal(5), lot=LOT)
     ctl, plant, est = COController(config), BicyclePlant(*start), LatencyEstimate()
-    pending, acting, worst, st = [], BRAKE, math.inf, None
+    pending, acting, worst, st, last = [], BRAKE, math.inf, None, None
     for i in range(int(max_s / 0.05)):
         t, lat = i * 50_000_000, int(latency_ms(i) * 1e6)
         cmd, st = ctl.step(t, plant.state, BOXES, task, est.expected_ns() if compensate else 0)
+        if deadline_ms is not None and lat > deadline_ms * 1e6:
+            cmd, lat = deadline_brake(last), int(deadline_ms * 1e6)
+            ctl.record_sent(t, cmd, lat)  # (the node's command_sent)
+        last = cmd
         if compensate:
             ctl.record_sent(t, cmd, lat)
             est.add(lat)
@@ -168,6 +174,18 @@ def test_latency_bursts_keep_the_clearance_when_compensated():
     assert worst < 0.05, worst
     plant, st, worst, goal = run_lockstep((-1.8, 1.1, 0.1), burst, compensate=True)
     assert st.phase == "parked" and worst > 0.07, (st, worst)
+
+
+def test_the_answer_deadline_brakes_through_bursts_of_slow_answers():
+    """30 ms answers with bursts of 250-350 ms one second in three, uncompensated: the car ran
+    on under old commands and came within 4 cm of a car; with the node's 0.2 s answer deadline
+    (the late answers replaced by a brake at the deadline) it keeps 8 cm, parked 1.2 s later."""
+    burst = lambda i: (250 + 50 * ((i * 7) % 3)) if (i // 20) % 3 == 2 else 30  # noqa: E731
+    plant, st, worst, goal = run_lockstep((-1.8, 1.1, 0.1), burst, compensate=False)
+    assert worst < 0.05, worst
+    plant, st, worst, goal = run_lockstep((-1.8, 1.1, 0.1), burst, compensate=False, deadline_ms=200)
+    assert st.phase == "parked" and worst > 0.07, (st, worst)
+    assert math.hypot(plant.x - goal.x, plant.y - goal.y) < 0.03
 
 
 def test_a_command_superseded_in_flight_is_not_predicted_to_act():

@@ -49,13 +49,19 @@ def _boxes(stamp, nan=False):
     return msgs.detection_array(stamp, "odom", dets)
 
 
-def drive_frames(zenoh_config, boxes_flag: str, n: int = 6, nan_at: int | None = None, policy=None, **cfg):
-    """Feed n frames by hand; return the controller's commands and the node."""
+def drive_frames(zenoh_config, boxes_flag: str, n: int = 6, nan_at: int | None = None, policy=None,
+                 on_command=None, on_odom=None, keep_decisions=0, **cfg):
+    """Feed n frames by hand; return the controller's commands and the node. No answer
+    deadline unless ``answer_deadline_s`` is given: a solver built in the first frame would be
+    answered by its brake, and these tests compare commands."""
+    cfg.setdefault("answer_deadline_s", None)
     box_topic = (topics.GT_DETECTIONS if boxes_flag == "ground-truth" else topics.DETECTIONS).resolve("/twin")
     with Node("feeder", "/twin", config=zenoh_config) as fn, Node("co", "/twin", config=zenoh_config) as cn:
         ctl = ControllerNode(cn, policy or COPolicy(), ControllerNodeConfig(namespace="/twin", boxes=boxes_flag,
                                                                              inputs_wait_s=1.0, **cfg))
-        cmds = cn.create_subscription(topics.CONTROL_CMD.resolve("/twin"), topics.CONTROL_CMD.typename)
+        ctl.keep_decisions = keep_decisions
+        cmds = cn.create_subscription(topics.CONTROL_CMD.resolve("/twin"), topics.CONTROL_CMD.typename,
+                                      on_command)
         p_task = fn.create_publisher(topics.PARKING_TASK.resolve("/twin"), topics.PARKING_TASK.typename)
         p_box = fn.create_publisher(box_topic, topics.GT_DETECTIONS.typename)
         p_odom = fn.create_publisher(topics.ODOM.resolve("/twin"), topics.ODOM.typename)
@@ -69,6 +75,8 @@ def drive_frames(zenoh_config, boxes_flag: str, n: int = 6, nan_at: int | None =
             stamp = (i + 1) * 50_000_000
             p_box.publish(_boxes(stamp, nan=(i == nan_at)))
             before = cmds.received
+            if on_odom is not None:
+                on_odom(stamp)
             p_odom.publish(msgs.odometry(stamp, -1.2, 0.9, 0.0, 0.0, 0.0))
             got = cmds.wait(5.0, after=before)
             assert got is not None, f"no command for frame {i}"
@@ -134,7 +142,7 @@ def test_the_node_measures_its_compute_latency_and_co_predicts_over_it(zenoh_con
     cmds, ctl = drive_frames(zenoh_config, "ground-truth", n=6, policy=slow, compensate_latency=True)
     assert len(slow.sent) == 6 and [s for s, _ in slow.sent] == [(i + 1) * 50_000_000 for i in range(6)]
     measured = [lat for _, lat in slow.sent]
-    assert all(0.08e9 <= m < 0.5e9 for m in measured), measured
+    assert all(0.08e9 <= m for m in measured) and all(m < 0.5e9 for m in measured[1:]), measured  # (1st: builds)
     assert all(e < 0.05e9 for e in slow.expected[:3])  # under three decisions timed: the frame's own wait
     for e, m in zip(slow.expected[3:], measured[3:]):  # then the wait + the median decision time
         assert 0.08e9 <= e and abs(e - m) < 0.04e9, (slow.expected, measured)
@@ -144,3 +152,65 @@ def test_the_node_measures_its_compute_latency_and_co_predicts_over_it(zenoh_con
     off = SlowCO(0.0)  # the default: nothing measured, nothing predicted
     drive_frames(zenoh_config, "ground-truth", n=3, policy=off)
     assert off.expected == [0, 0, 0] and off.sent == []
+
+
+class StallingCO(SlowCO):
+    """CO whose decision for one frame stalls ``delay_s`` (a slow failing solve on a loaded host)."""
+
+    def __init__(self, delay_s: float, stall_stamp: int):
+        super().__init__(delay_s)
+        self.stall_stamp, self.commands = stall_stamp, {}
+        for k in (1, 2):  # the solvers these frames use, built now: only the stalled frame is slow
+            self.controller.mpc.problem(k)
+
+    def command_sent(self, stamp_ns, command, latency_ns):
+        self.commands[stamp_ns] = command
+        super().command_sent(stamp_ns, command, latency_ns)
+
+    def decide(self, frame):
+        if frame.stamp_ns == self.stall_stamp:
+            time.sleep(self.delay_s)
+        self.expected.append(frame.latency_ns)
+        return COPolicy.decide(self, frame)
+
+
+def test_a_frame_answered_late_gets_a_brake_at_the_deadline_and_its_own_command_is_dropped(zenoh_config):
+    """Bench seed 1207 under load: CO's solves failed at 170-290 ms beside a parked car and the
+    car drove on under its last command until it hit. With ``answer_deadline_s`` the node
+    brakes as soon as the deadline passes (steering held), drops the late command, says so in
+    the status and counts it; CO is told what the car got."""
+    stall = 3 * 50_000_000
+    sent_at, got = {}, {}
+
+    def on_command(msg, info):
+        got.setdefault(msgs.stamp_ns(msg.header), []).append((msg, time.monotonic()))
+
+    slow = StallingCO(2.0, stall)
+    _, ctl = drive_frames(zenoh_config, "ground-truth", n=4, policy=slow, on_command=on_command,
+                          on_odom=lambda s: sent_at.__setitem__(s, time.monotonic()), answer_deadline_s=0.3,
+                          keep_decisions=10)
+    time.sleep(2.5)  # the stalled decision ends meanwhile: its command must not follow
+    assert sorted(got) == [(i + 1) * 50_000_000 for i in range(4)]
+    assert all(len(v) == 1 for v in got.values()), {s: len(v) for s, v in got.items()}  # one answer per frame
+    brake, at = got[stall][0]
+    assert at - sent_at[stall] < 1.5            # at the deadline, not after the 2 s decision
+    before = got[stall - 50_000_000][0][0]
+    assert brake.brake == 1.0 and brake.throttle == 0.0
+    assert brake.steer == before.steer and brake.reverse == before.reverse   # steering held
+    assert ctl.late_answers >= 1 and ctl.episodes == [] and ctl._episode.late_frames >= 1
+    late = [d for s, d in ctl.decisions if s == stall]
+    assert late and late[0].detail.startswith("late: ") and late[0].command.brake == 1.0
+    # CO's record of what the car got: the brake, acting at the deadline
+    assert any(s == stall and 0.25e9 <= lat < 1.5e9 for s, lat in slow.sent), slow.sent
+    assert slow.commands[stall] == late[0].command
+
+
+def test_without_a_deadline_the_late_command_is_sent_when_it_is_ready(zenoh_config):
+    stall = 2 * 50_000_000
+    got = {}
+
+    def on_command(msg, info):
+        got.setdefault(msgs.stamp_ns(msg.header), []).append(msg)
+
+    _, ctl = drive_frames(zenoh_config, "ground-truth", n=3, policy=StallingCO(0.6, stall), on_command=on_command)
+    assert ctl.late_answers == 0 and len(got[stall]) == 1 and got[stall][0].throttle > 0
