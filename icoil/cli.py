@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import signal
 import subprocess
@@ -42,9 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="CO: seconds from a state's stamp until the command acts on the car; the MPC "
                         "starts from the state predicted that far ahead (default 0: sim; the vcan HIL "
                         "run uses 0.1)")
-    p.add_argument("--latency-compensation", action="store_true",
-                   help="CO: add the measured compute latency (odometry in -> command out) to the "
-                        "actuation delay it predicts over (docs/co.md \"Compute latency\")")
+    add_timing_args(p)
     p.add_argument("--frames", type=int, metavar="N", help="exit after N frames")
     p.add_argument("--inputs-wait", type=float, default=2.0, metavar="S",
                    help="wait this long for a frame's boxes on the same clock (default 2)")
@@ -53,6 +52,34 @@ def build_parser() -> argparse.ArgumentParser:
     add_zenoh_args(p)
     add_log_args(p)
     return p
+
+
+def add_timing_args(p: argparse.ArgumentParser) -> None:
+    """The controller's timing options, shared by ``icoil drive``, ``demo`` and ``bench``."""
+    from icoil.controller_node import ControllerNodeConfig
+    default = ControllerNodeConfig.answer_deadline_s or 0.0
+    p.add_argument("--latency-compensation", action="store_true",
+                   help="CO: add the measured compute latency (odometry in -> command out) to the "
+                        "actuation delay it predicts over (docs/co.md \"Compute latency\")")
+    p.add_argument("--answer-deadline", type=float, default=default, metavar="S",
+                   help="a frame still undecided S seconds after its odometry arrived is answered with "
+                        f"a brake, its late command dropped (default {default}; 0: no deadline; docs/co.md "
+                        "\"Answer deadline\")")
+
+
+def timing_drive_args(args) -> list[str]:
+    """``icoil drive`` arguments for the timing options parsed by :func:`add_timing_args`."""
+    from icoil.controller_node import ControllerNodeConfig
+    out = ["--latency-compensation"] if args.latency_compensation else []
+    if args.answer_deadline != (ControllerNodeConfig.answer_deadline_s or 0.0):
+        out += ["--answer-deadline", repr(float(args.answer_deadline))]
+    return out
+
+
+def answer_deadline(value: float) -> float | None:
+    if not (math.isfinite(value) and value >= 0.0):
+        raise SystemExit(f"--answer-deadline must be a number of seconds >= 0, not {value}")
+    return float(value) if value > 0 else None
 
 
 def _co_policy(actuation_delay_s: float):
@@ -101,7 +128,8 @@ def drive_main(argv: list[str] | None = None) -> int:
     policy = make_policy(args.mode, args.model, args.hsa_config, shield=not args.no_shield,
                          actuation_delay_s=args.actuation_delay)
     cfg = ControllerNodeConfig(namespace=args.ns, boxes=args.boxes, inputs_wait_s=args.inputs_wait,
-                               compensate_latency=args.latency_compensation)
+                               compensate_latency=args.latency_compensation,
+                               answer_deadline_s=answer_deadline(args.answer_deadline))
     with Node(f"icoil_{args.mode}", args.ns, config=session_config(args)) as node:
         ctl = ControllerNode(node, policy, cfg)
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -133,9 +161,7 @@ def build_demo_parser() -> argparse.ArgumentParser:
                         "or the twin's ground truth")
     p.add_argument("--no-record", action="store_true", help="do not write demo.mcap")
     p.add_argument("--no-cameras", action="store_true", help="the twin renders no cameras (faster)")
-    p.add_argument("--latency-compensation", action="store_true",
-                   help="the controller predicts over its measured compute latency (icoil drive "
-                        "--latency-compensation)")
+    add_timing_args(p)
     add_zenoh_args(p)
     add_log_args(p)
     return p
@@ -181,8 +207,8 @@ def demo_main(argv: list[str] | None = None) -> int:
             try:
                 if needs_perception:  # CO's boxes, or the BEV that IL reads
                     procs.append(_spawn(["perceive", "--ns", ns, *zargs]))
-                lat = ["--latency-compensation"] if args.latency_compensation else []
-                procs.append(_spawn(["drive", "--mode", args.mode, "--ns", ns, "--boxes", args.boxes, *lat, *zargs]))
+                procs.append(_spawn(["drive", "--mode", args.mode, "--ns", ns, "--boxes", args.boxes,
+                                     *timing_drive_args(args), *zargs]))
                 # the twin starts when the controller (and perception) listen: the task of frame 0
                 # would be lost to a controller still loading its model
                 from keyspace import topics

@@ -14,6 +14,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import replace
 from pathlib import Path
 
+from icoil.cli import timing_drive_args
 from icoil.evaluation.runner import METHODS, ChunkResult, ChunkTask, run_chunk
 
 LEVELS = ("easy", "normal", "hard")
@@ -26,8 +27,9 @@ def plan_tasks(args) -> tuple[list[ChunkTask], list[ChunkTask]]:
     n = args.episodes or (4 if args.quick else DEFAULT_EPISODES)
     seeds = list(range(args.seed, args.seed + n))
     rec = getattr(args, "record_failures", None)
+    drive = tuple(timing_drive_args(args)) if hasattr(args, "answer_deadline") else ()
     main_tasks = [ChunkTask(method=m, level=lv, seeds=tuple(seeds[i:i + args.chunk]), boxes=args.boxes,
-                            record_dir=str(Path(rec).resolve()) if rec else None)
+                            record_dir=str(Path(rec).resolve()) if rec else None, extra_drive_args=drive)
                   for m in args.methods for lv in args.levels for i in range(0, n, args.chunk)]
     sens: list[ChunkTask] = []
     if not args.no_sensitivity and "icoil" in args.methods:
@@ -36,7 +38,8 @@ def plan_tasks(args) -> tuple[list[ChunkTask], list[ChunkTask]]:
         for start in ("close", "remote", "random"):
             for k in counts:
                 sens.append(ChunkTask(method="icoil", level="sensitivity", start=start, n_obstacles=k,
-                                      seeds=tuple(range(args.seed, args.seed + per)), boxes=args.boxes))
+                                      seeds=tuple(range(args.seed, args.seed + per)), boxes=args.boxes,
+                                      extra_drive_args=drive))
     tasks = main_tasks + sens
     tasks = [replace(t, domain_id=1 + i % 200) for i, t in enumerate(tasks)]  # one ROS domain per task
     return tasks[: len(main_tasks)], tasks[len(main_tasks):]
@@ -107,6 +110,9 @@ def aggregate(results: list[ChunkResult]) -> dict:
                 # the twin's measured command latency: median of the episodes' p50s, and the max
                 "latency_ms": {"p50": float(statistics.median(x["p50"] for x in lat)),
                                "max": max(x["max"] for x in lat)} if lat else None,
+                # frames the controller answered with its deadline brake (docs/co.md "Answer deadline")
+                "late_frames": {"frames": sum(s.get("late_frames", 0) for s in c["stats"]),
+                                "of": sum(s.get("frames", 0) for s in c["stats"])} if c["stats"] else None,
                 "failed_seeds": sorted(x["seed"] for x in recs if x["outcome"] != "success"),
                 "errors": c["errors"],
             }
@@ -115,6 +121,7 @@ def aggregate(results: list[ChunkResult]) -> dict:
 
 def table_md(res: dict, meta: dict) -> str:
     f = lambda v, fmt: "-" if v is None else format(v, fmt)  # noqa: E731
+    late = lambda c: "-" if not c else f"{c['frames']} / {c['of']}"  # noqa: E731
     lines = [f"# Evaluation ({meta['boxes']} boxes, seeds from {meta['seed']}, {meta['machine']})", ""]
     for level in LEVELS:
         rows = [(m, res[m][level]) for m in METHODS if m in res and level in res[m]]
@@ -122,18 +129,19 @@ def table_md(res: dict, meta: dict) -> str:
             continue
         lines += [f"## {level.capitalize()} task", "",
                   "| method | average (s) | max (s) | min (s) | success ratio | collisions | timeouts | "
-                  "episodes | IL share | IL Hz | CO Hz | latency p50 / max (ms) |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "episodes | IL share | IL Hz | CO Hz | latency p50 / max (ms) | late frames |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for m, c in rows:
             pt, ms, lat = c["parking_time_s"], c["mode_share"] or {}, c.get("latency_ms") or {}
             lines.append(f"| {m} | {f(pt['mean'], '.2f')} | {f(pt['max'], '.2f')} | {f(pt['min'], '.2f')} | "
                          f"{f(c['success_rate'], '.0%')} | {c['collisions']} | {c['timeouts']} | {c['episodes']} | "
                          f"{f(ms.get('il'), '.0%')} | {f(c['il_hz'], '.0f')} | {f(c['co_hz'], '.0f')} | "
-                         f"{f(lat.get('p50'), '.0f')} / {f(lat.get('max'), '.0f')} |")
+                         f"{f(lat.get('p50'), '.0f')} / {f(lat.get('max'), '.0f')} | {late(c.get('late_frames'))} |")
         lines.append("")
     lines.append("Parking time is sim seconds over successful episodes. Latency: the twin's measured wall time "
                  "from a frame on the wire to the command answering it (perception + controller; the command "
-                 "acts that much later in sim time), median of the episodes' p50 and the largest. The paper "
+                 "acts that much later in sim time), median of the episodes' p50 and the largest. Late frames: "
+                 "answered by the controller's brake at its answer deadline, of all frames. The paper "
                  "(CARLA, full-size car): iCOIL 94/91/92 %, IL 72/36/33 % on easy/normal/hard; IL 75 Hz, CO 18 Hz.")
     return "\n".join(lines) + "\n"
 

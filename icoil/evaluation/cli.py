@@ -20,6 +20,7 @@ from icoil.icoil_policy import DEFAULT_HSA_CONFIG
 def build_bench_parser() -> argparse.ArgumentParser:
     from keyspace.cli import add_log_args
 
+    from icoil.cli import add_timing_args
     p = argparse.ArgumentParser(prog="icoil bench", description=bench_main.__doc__)
     p.add_argument("--quick", action="store_true", help="a few episodes per cell (CI): 4 seeds, small sensitivity")
     p.add_argument("--episodes", type=int, help=f"seeds per method and level (default {DEFAULT_EPISODES}: "
@@ -41,6 +42,7 @@ def build_bench_parser() -> argparse.ArgumentParser:
                         "park as DIR/<method>_<level>_<seed>.mcap, for `icoil resim` / `icoil play` "
                         "(on a cluster: on the node that ran it)")
     p.add_argument("--out", default="out/bench", help="output folder (default out/bench)")
+    add_timing_args(p)
     add_log_args(p)
     return p
 
@@ -52,6 +54,8 @@ def bench_main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
     setup_logging(args)
+    from icoil.cli import answer_deadline, timing_drive_args
+    answer_deadline(args.answer_deadline)  # (checked here, not in every worker)
     import platform
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -75,7 +79,7 @@ def bench_main(argv: list[str] | None = None) -> int:
     bar.close()
     meta = {"boxes": args.boxes, "seed": args.seed, "wall_s": time.perf_counter() - t0,
             "machine": f"{platform.machine()}, {os.cpu_count()} cpus, Python {platform.python_version()}",
-            "cluster": args.cluster, "workers": args.workers}
+            "cluster": args.cluster, "workers": args.workers, "drive_args": list(timing_drive_args(args))}
     res = aggregate(results)
     sensitivity = plot_sensitivity(results, out / "sensitivity.png") if sens_tasks else {}
     (out / "results.json").write_text(json.dumps(res, indent=2))
