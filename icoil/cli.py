@@ -58,9 +58,10 @@ def add_timing_args(p: argparse.ArgumentParser) -> None:
     """The controller's timing options, shared by ``icoil drive``, ``demo`` and ``bench``."""
     from icoil.controller_node import ControllerNodeConfig
     default = ControllerNodeConfig.answer_deadline_s or 0.0
-    p.add_argument("--latency-compensation", action="store_true",
+    p.add_argument("--latency-compensation", action=argparse.BooleanOptionalAction,
+                   default=ControllerNodeConfig.compensate_latency,
                    help="CO: add the measured compute latency (odometry in -> command out) to the "
-                        "actuation delay it predicts over (docs/co.md \"Compute latency\")")
+                        "actuation delay it predicts over (default: on; docs/co.md \"Compute latency\")")
     p.add_argument("--answer-deadline", type=float, default=default, metavar="S",
                    help="a frame still undecided S seconds after its odometry arrived is answered with "
                         f"a brake, its late command dropped (default {default}; 0: no deadline; docs/co.md "
@@ -70,7 +71,8 @@ def add_timing_args(p: argparse.ArgumentParser) -> None:
 def timing_drive_args(args) -> list[str]:
     """``icoil drive`` arguments for the timing options parsed by :func:`add_timing_args`."""
     from icoil.controller_node import ControllerNodeConfig
-    out = ["--latency-compensation"] if args.latency_compensation else []
+    out = [] if args.latency_compensation == ControllerNodeConfig.compensate_latency else \
+        ["--latency-compensation" if args.latency_compensation else "--no-latency-compensation"]
     if args.answer_deadline != (ControllerNodeConfig.answer_deadline_s or 0.0):
         out += ["--answer-deadline", repr(float(args.answer_deadline))]
     return out

@@ -115,9 +115,9 @@ class ControllerNodeConfig:
     odom_timeout_s: float = 0.5
     # measure the time from a frame's odometry to its command and tell the policy (CO predicts
     # the state over it): a loaded host's slow answers act later, and the car moves meanwhile.
-    # Off by default: in the twin under load it did not change the outcome (docs/co.md
-    # "Compute latency"); icoil drive --latency-compensation
-    compensate_latency: bool = False
+    # On by default since session 11: under load it parked the layout that collided otherwise
+    # (docs/co.md "Compute latency"); icoil drive --no-latency-compensation
+    compensate_latency: bool = True
     max_latency_s: float = 0.5  # the estimate is capped here
     # A frame's command is due this long (wall s) after its odometry arrived. A decision still
     # running then (on a loaded host a failing CO solve took 170-290 ms beside a parked car, and

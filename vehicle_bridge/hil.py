@@ -287,8 +287,10 @@ def run(args: argparse.Namespace) -> tuple[int, dict | None]:
         z = ["--connect", router_ep]
         if args.record:
             start("recorder", icoil("record", str(Path(args.record).resolve()), *z))
+        # the 0.1 s delay was measured for the whole loop, compute included: no latency on top
         start("controller", icoil("drive", "--mode", "co", "--ns", NS, "--boxes", "ground-truth",
-                                  "--actuation-delay", str(args.actuation_delay), *z))
+                                  "--actuation-delay", str(args.actuation_delay),
+                                  "--no-latency-compensation", *z))
         if not _wait_for_node(router_ep, f"{NS}/icoil_co", 120):
             raise HILError(f"the controller did not come up; logs in {run_dir}")
         from keyspace import msgs, topics

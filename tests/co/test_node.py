@@ -52,9 +52,11 @@ def _boxes(stamp, nan=False):
 def drive_frames(zenoh_config, boxes_flag: str, n: int = 6, nan_at: int | None = None, policy=None,
                  on_command=None, on_odom=None, keep_decisions=0, **cfg):
     """Feed n frames by hand; return the controller's commands and the node. No answer
-    deadline unless ``answer_deadline_s`` is given: a solver built in the first frame would be
-    answered by its brake, and these tests compare commands."""
+    deadline and no latency compensation unless given: these tests compare commands, and a
+    solver built in the first frame would be answered by the deadline's brake, a measured
+    latency moves CO's predicted start by the host's timing."""
     cfg.setdefault("answer_deadline_s", None)
+    cfg.setdefault("compensate_latency", False)
     box_topic = (topics.GT_DETECTIONS if boxes_flag == "ground-truth" else topics.DETECTIONS).resolve("/twin")
     with Node("feeder", "/twin", config=zenoh_config) as fn, Node("co", "/twin", config=zenoh_config) as cn:
         ctl = ControllerNode(cn, policy or COPolicy(), ControllerNodeConfig(namespace="/twin", boxes=boxes_flag,
@@ -149,8 +151,8 @@ def test_the_node_measures_its_compute_latency_and_co_predicts_over_it(zenoh_con
     # CO's record of the commands in flight: each acts at its stamp + the measured latency
     acts = {s: a for s, a, _ in slow.controller._sent}
     assert acts[6 * 50_000_000] == 6 * 50_000_000 + measured[5]
-    off = SlowCO(0.0)  # the default: nothing measured, nothing predicted
-    drive_frames(zenoh_config, "ground-truth", n=3, policy=off)
+    off = SlowCO(0.0)  # turned off (icoil hil): nothing measured, nothing predicted
+    drive_frames(zenoh_config, "ground-truth", n=3, policy=off, compensate_latency=False)
     assert off.expected == [0, 0, 0] and off.sent == []
 
 
