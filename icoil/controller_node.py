@@ -422,17 +422,18 @@ class ControllerNode:
         return self._publish_command(stamp, deadline_brake(self._last_command))
 
     def _settle_late(self, deciding: int | None = None):
-        """The brakes the deadline sent: CO is told what the car got, and each frame the loop did
-        not decide gets its status (``NOT_DECIDED``). Returns the one for ``deciding``, if any."""
+        """The brakes the deadline sent: CO is told what the car got, in stamp order (its record of
+        the commands in flight keeps only newer stamps), and each frame the loop did not decide
+        gets its status (``NOT_DECIDED``). Returns (brake, latency) of ``deciding``, if braked."""
         mine = None
         drained = self._deadline.drain() if self._deadline is not None else []
         for stamp, cmd, at, arrived in drained:
             took = max(1, at - arrived)
+            if hasattr(self.policy, "command_sent"):
+                self.policy.command_sent(stamp, cmd, took)
             if stamp == deciding:
                 mine = (cmd, took)
                 continue
-            if hasattr(self.policy, "command_sent"):
-                self.policy.command_sent(stamp, cmd, took)
             self._publish(stamp, Decision(command=cmd, mode=2, detail=NOT_DECIDED), 0, took, command=False, late=True)
         if drained:
             self._warn.warning("%d frame(s) braked at the answer deadline (%.0f ms) so far: the controller "
@@ -497,12 +498,13 @@ class ControllerNode:
             raise
         sent = dl is None or dl.finish(stamp, lambda: self._publish_command(stamp, decision.command))
         if not sent:
-            mine = self._settle_late(deciding=stamp)
-            brake, took = mine if mine is not None else (deadline_brake(self._last_command), max(1, took))
-            decision.command = brake  # what the car got
+            mine = self._settle_late(deciding=stamp)  # (CO is told what the car really got)
+            if mine is None:  # (a newer frame was braked first: not seen so far)
+                mine = (deadline_brake(self._last_command), max(1, took))
+                if hasattr(self.policy, "command_sent"):
+                    self.policy.command_sent(stamp, *mine)
+            decision.command, took = mine  # what the car got
             decision.detail = f"{LATE}{decision.detail}"
-            if hasattr(self.policy, "command_sent"):  # CO predicts from what the car really got
-                self.policy.command_sent(stamp, brake, took)
         elif took and hasattr(self.policy, "command_sent"):  # (publishing takes well under a ms)
             self.policy.command_sent(stamp, decision.command, took)
         self._publish(stamp, decision, expected, took, command=dl is None, late=not sent)
