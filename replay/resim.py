@@ -268,26 +268,21 @@ def resim(rec: Recording, policy: Any, cfg: ResimConfig = ResimConfig(),
             task = task_input.task
         try:  # as ControllerNode.run: a failing frame brakes
             expected, took = f.recorded_latency_ns
-            out = None
             if f.recorded_detail == NOT_DECIDED:  # braked at the deadline, never decided (nor its
                 decision = Decision(command=deadline_brake(last_command), mode=2, detail=NOT_DECIDED)
-                if hasattr(policy, "command_sent"):  # boxes given to the velocity estimator)
-                    policy.command_sent(f.stamp_ns, decision.command, took)
-            else:
+            else:                                 # boxes given to the velocity estimator)
                 out = assemble_frame(f.odom, task, f.boxes_msg if task is not None else None, f.exact,
                                      f.bev, estimator)
-            if out is None:
-                pass
-            elif isinstance(out, Decision):
-                decision = out
-            else:  # the latencies the live controller measured: its prediction, re-made
-                out.latency_ns = expected
-                decision = policy.decide(out)
+                if isinstance(out, Decision):
+                    decision = out
+                else:  # the latencies the live controller measured: its prediction, re-made
+                    out.latency_ns = expected
+                    decision = policy.decide(out)
                 if f.recorded_detail.startswith(LATE):  # the live node braked at its deadline
                     decision.command = deadline_brake(last_command)
                     decision.detail = f"{LATE}{decision.detail}"
-                if took and hasattr(policy, "command_sent"):
-                    policy.command_sent(f.stamp_ns, decision.command, took)
+            if took and hasattr(policy, "command_sent"):  # (the node measured it: it told the policy)
+                policy.command_sent(f.stamp_ns, decision.command, took)
         except Exception as exc:
             decision = Decision(command=BRAKE, mode=2, detail=f"error: {exc}")
         last_command = decision.command
