@@ -159,12 +159,13 @@ class AnswerDeadline:
     def arrived(self, stamp: int, arrived_ns: int | None = None, age_s: float = 0.0) -> None:
         """Frame ``stamp``'s odometry arrived (at wall time ``arrived_ns``, ``age_s`` ago)."""
         with self._cond:
-            if self._closed_stamp is not None and frame_order(self._closed_stamp, stamp) == "reset":
+            order = frame_order(self._closed_stamp, stamp)
+            if order == "reset":
                 # a new episode: its stamps start again from 0, the last one's are no answers to them
                 self._open.clear()
                 self._fired.clear()   # (its brakes not drained yet stay: the loop settles them first)
                 self._closed_stamp = None
-            if stamp in self._open or stamp in self._fired or frame_order(self._closed_stamp, stamp) == "old":
+            elif order == "old" or stamp in self._open or stamp in self._fired:
                 return  # (a repeat, or older than a frame answered already: the loop skips it too)
             self._seq += 1
             self._open[stamp] = (time.monotonic() + self.deadline_s - age_s,
@@ -179,7 +180,7 @@ class AnswerDeadline:
     def finish(self, stamp: int, publish: Callable[[], Any] | None = None) -> bool:
         with self._cond:
             seq = self._open[stamp][2] if stamp in self._open else self._fired.get(stamp, 0)
-            ok = stamp not in self._fired and (seq == 0 or self._last_fired_seq < seq)
+            ok = seq == 0 or self._last_fired_seq < seq  # (a braked frame's seq is <= the last braked)
             if ok and publish is not None:
                 publish()
             if stamp in self._open:

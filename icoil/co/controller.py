@@ -62,9 +62,9 @@ class COConfig:
     # car. With d > 0 the MPC starts from the state predicted d ahead under the commands
     # already sent (the shared powertrain model, icoil.co.plant), as delay-compensated MPC
     # does. 0 in sim, where the command acts at the next frame; the vcan HIL loop needs about
-    # two 50 ms frames (docs/co.md "Actuation delay"). With ``icoil drive
-    # --latency-compensation`` the controller node adds its measured compute latency per frame
-    # (``step(..., latency_ns=)``, docs/co.md "Compute latency").
+    # two 50 ms frames (docs/co.md "Actuation delay"). The controller node adds its measured
+    # compute latency per frame (``step(..., latency_ns=)``; on unless ``icoil drive
+    # --no-latency-compensation``, docs/co.md "Compute latency").
     actuation_delay_s: float = 0.0
 
     def __post_init__(self) -> None:

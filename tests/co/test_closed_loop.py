@@ -129,12 +129,13 @@ def run_lockstep(start, latency_ms, compensate: bool, max_s=40.0, config=COConfi
     for i in range(int(max_s / 0.05)):
         t, lat = i * 50_000_000, int(latency_ms(i) * 1e6)
         cmd, st = ctl.step(t, plant.state, BOXES, task, est.expected_ns() if compensate else 0)
-        if deadline_ms is not None and lat > deadline_ms * 1e6:
+        late = deadline_ms is not None and lat > deadline_ms * 1e6
+        if late:
             cmd, lat = deadline_brake(last), int(deadline_ms * 1e6)
-            ctl.record_sent(t, cmd, lat)  # (the node's command_sent)
         last = cmd
-        if compensate:
+        if compensate or late:  # (the node's command_sent)
             ctl.record_sent(t, cmd, lat)
+        if compensate:
             est.add(lat)
         pending.append((t + lat, cmd))
         switch, pending = due_command(pending, t, 50_000_000, 10)
