@@ -227,6 +227,10 @@ class AnswerDeadline:
 #: frame braked before the loop decided it at all, the whole detail is NOT_DECIDED.
 LATE = "late: "
 NOT_DECIDED = LATE + "not decided (the controller was busy)"
+#: The detail of a frame braked because no parking task had arrived (resim reads it too: the
+#: task and the odometry come on different subscriptions, so the node's order can differ from
+#: the recording's log order).
+NO_TASK = "no parking task"
 
 
 def deadline_brake(last: Command | None) -> Command:
@@ -280,7 +284,7 @@ def assemble_frame(odom, task, boxes_msg, exact: bool, bev, estimator: BoxVeloci
     ``estimator`` is updated with the boxes. ``icoil resim`` rebuilds frames with this too."""
     stamp = msgs.stamp_ns(odom.header)
     if task is None:
-        return Decision(command=BRAKE, mode=2, detail="no parking task")
+        return Decision(command=BRAKE, mode=2, detail=NO_TASK)
     if boxes_msg is None:
         return Decision(command=BRAKE, mode=2, detail="no boxes yet")
     x, y, yaw, v, _ = msgs.odometry_state(odom)
@@ -307,6 +311,17 @@ class TaskInput:
                 self.bad += 1
                 raise ValueError(f"bad parking task ignored: {exc}") from exc
         return self.task
+
+    def new_episode(self, msg, stamp_ns: int):
+        """A new episode's first frame (stamped ``stamp_ns``) after the stamps went back: the
+        newest task message, ``msg``, if stamped more than 1 s after the frame, is the last
+        episode's and counts no longer; the next message is taken as usual. (Only at a reset, so
+        a clock difference between the task's sender and the odometry's never hides a task.)"""
+        try:
+            self.update(msg)
+        finally:
+            if self.msg is not None and msgs.stamp_ns(self.msg.header) > stamp_ns + int(1e9):
+                self.task = None
 
 
 class StampBuffer:
@@ -474,6 +489,11 @@ class ControllerNode:
             self.policy.reset()
             self.estimator.reset()
             self._last_command = None
+            got = self.s_task.latest()
+            try:
+                self._task_input.new_episode(got[0] if got is not None else None, stamp)
+            except ValueError as exc:
+                self._warn.warning("%s", exc)
             # the last episode's boxes and BEVs are stamped later than this frame: never use them
             horizon = stamp + int(cfg.same_clock_s * 1e9)
             self.boxes_by_stamp.drop_after(horizon)

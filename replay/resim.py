@@ -7,7 +7,10 @@ node's own pieces (``frame_order``, ``TaskInput``, ``StampBuffer.pick``, ``assem
 * a frame is an ``<ns>/odom`` message whose stamp the recording has a command for (the node
   answers every frame it processes with one command stamped like it; an odometry message it
   skipped, busy with the previous frame, has none);
-* the parking task is the newest ``<ns>/parking/task`` received before the frame;
+* the parking task is the newest ``<ns>/parking/task`` received before the frame, except where
+  the recorded status says the node had none yet (``NO_TASK``): the task and the odometry reach
+  the node on different subscriptions, and under load the task's can come after the first
+  frame's odometry although the recorder logged it before;
 * the boxes (and for IL the BEV) are picked by stamp from what had arrived, with the node's
   wait: up to ``inputs_wait_s`` after the odometry for the message stamped like it when the
   stream runs on the same clock, else the newest (log times stand in for the node's receive
@@ -35,8 +38,8 @@ from keyspace import msgs, topics
 from keyspace.types import deserialize, serialize
 
 from icoil.co.lowlevel import BRAKE
-from icoil.controller_node import (BEV_KEEP, BOXES_KEEP, LATE, NOT_DECIDED, Decision, StampBuffer, TaskInput,
-                                   assemble_frame, deadline_brake, frame_order)
+from icoil.controller_node import (BEV_KEEP, BOXES_KEEP, LATE, NO_TASK, NOT_DECIDED, Decision, StampBuffer,
+                                   TaskInput, assemble_frame, deadline_brake, frame_order)
 from icoil.inputs import BoxVelocityEstimator
 
 from .diff import Divergence, diff_messages
@@ -214,14 +217,15 @@ def recorded_frames(rec: Recording, cfg: ResimConfig = ResimConfig(),
             if needs_bev:
                 v_msg, v_exact, v_final = bev.pick(p.stamp_ns, cfg.same_clock_s)
                 exact, final = exact and v_exact, final and v_final
-            if p.task_msg is None:   # no task: the node brakes at once, without waiting
+            detail, lat = details.get(p.stamp_ns, ("", (0, 0)))
+            task_msg = None if detail.removeprefix(LATE) == NO_TASK else p.task_msg
+            if task_msg is None:   # no task: the node brakes at once, without waiting
                 final = True
             elif not final and now_ns is not None and now_ns <= start + wait_ns:
                 return               # the node would still be waiting
             busy_until = max(start, now_ns if now_ns is not None else start) if final else start + wait_ns
             pending.popleft()
-            detail, lat = details.get(p.stamp_ns, ("", (0, 0)))
-            yield RecordedFrame(index, p.stamp_ns, p.log_ns, p.odom, p.task_msg, b_msg, exact, v_msg,
+            yield RecordedFrame(index, p.stamp_ns, p.log_ns, p.odom, task_msg, b_msg, exact, v_msg,
                                 cmds[p.stamp_ns], detail, lat)
             index += 1
 
@@ -257,15 +261,18 @@ def resim(rec: Recording, policy: Any, cfg: ResimConfig = ResimConfig(),
         if result.first_stamp_ns is None:
             result.first_stamp_ns = f.stamp_ns
         order = frame_order(last_stamp, f.stamp_ns)
-        if order == "reset":
-            policy.reset()
-            estimator.reset()
-            last_command = None
         last_stamp = f.stamp_ns
         try:
+            if order == "reset":
+                policy.reset()
+                estimator.reset()
+                last_command = None
+                task_input.new_episode(f.task_msg, f.stamp_ns)
             task = task_input.update(f.task_msg)
         except ValueError:
             task = task_input.task
+        if f.recorded_detail.removeprefix(LATE) == NO_TASK:  # what the node had, whatever the log order
+            task = None
         try:  # as ControllerNode.run: a failing frame brakes
             expected, took = f.recorded_latency_ns
             if f.recorded_detail == NOT_DECIDED:  # braked at the deadline, never decided (nor its

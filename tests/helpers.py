@@ -8,11 +8,11 @@ from pathlib import Path
 from keyspace import msgs
 
 
-def parking_task_msg():
+def parking_task_msg(stamp_ns: int = 0):
     """icoil_msgs/ParkingTask for slot 5 of the 1:10 lot, as the twin publishes it."""
     P2 = msgs.T("geometry_msgs/msg/Pose2D")
     return msgs.T("icoil_msgs/msg/ParkingTask")(
-        header=msgs.header(0, "odom"), goal=P2(x=0.25, y=-0.67, theta=math.pi / 2),
+        header=msgs.header(stamp_ns, "odom"), goal=P2(x=0.25, y=-0.67, theta=math.pi / 2),
         slot_center=P2(x=0.25, y=-0.425, theta=math.pi / 2), slot_width_m=0.5, slot_depth_m=0.75,
         bounds_x_min=-2.5, bounds_x_max=2.5, bounds_y_min=-0.8, bounds_y_max=1.8)
 

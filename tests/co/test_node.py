@@ -11,7 +11,7 @@ import pytest
 from keyspace import msgs, topics
 from keyspace.node import Node
 from icoil.co.node import COPolicy
-from icoil.controller_node import ControllerNode, ControllerNodeConfig
+from icoil.controller_node import NO_TASK, ControllerNode, ControllerNodeConfig, TaskInput
 from twin.config import TwinConfig
 from twin.node import TwinNode, TwinNodeConfig
 from twin.scenarios import make_scenario
@@ -115,6 +115,62 @@ def test_no_task_means_brake(zenoh_config):
         ctl.stop()
         worker.join(5)
     assert got is not None and got[0].brake == pytest.approx(1.0) and got[0].throttle == 0
+
+
+def test_a_new_episodes_first_frame_waits_for_its_own_task(zenoh_config):
+    """Twin episodes start again at 0.05 s and publish their task just before the first
+    odometry, on another subscription: if the odometry comes first, the last episode's task
+    (stamped seconds later) must not be driven to; the frame brakes, the next has the new task."""
+    S = 1_000_000_000
+    with Node("feeder", "/twin", config=zenoh_config) as fn, Node("co", "/twin", config=zenoh_config) as cn:
+        ctl = ControllerNode(cn, COPolicy(), ControllerNodeConfig(namespace="/twin", boxes="ground-truth",
+                                                                  answer_deadline_s=None,
+                                                                  compensate_latency=False))
+        ctl.keep_decisions = 10
+        cmds = cn.create_subscription(topics.CONTROL_CMD.resolve("/twin"), topics.CONTROL_CMD.typename)
+        p_task = fn.create_publisher(topics.PARKING_TASK.resolve("/twin"), topics.PARKING_TASK.typename)
+        p_box = fn.create_publisher(topics.GT_DETECTIONS.resolve("/twin"), topics.GT_DETECTIONS.typename)
+        p_odom = fn.create_publisher(topics.ODOM.resolve("/twin"), topics.ODOM.typename)
+        worker = threading.Thread(target=ctl.run, daemon=True)
+        worker.start()
+        time.sleep(0.5)
+
+        def frame(stamp):
+            p_box.publish(_boxes(stamp))
+            before = cmds.received
+            p_odom.publish(msgs.odometry(stamp, -1.2, 0.9, 0.0, 0.0, 0.0))
+            got = cmds.wait(5.0, after=before)
+            assert got is not None, f"no command for frame {stamp}"
+            return ctl.decisions[-1][1]
+
+        try:
+            p_task.publish(parking_task_msg(3 * S))  # episode A, 3 s in
+            time.sleep(0.2)
+            a = frame(3 * S + S // 20)
+            b0 = frame(S // 20)                      # episode B's first frame, before B's task
+            p_task.publish(parking_task_msg(S // 20))
+            time.sleep(0.2)
+            b1 = frame(S // 10)
+        finally:
+            ctl.stop()
+            worker.join(5)
+    assert a.detail != NO_TASK and a.command.throttle > 0
+    assert b0.detail == NO_TASK and b0.command.brake == 1.0 and ctl.no_task_frames == 1
+    assert b1.detail != NO_TASK and b1.command.throttle > 0
+
+
+def test_a_task_from_an_earlier_episode_counts_only_until_the_next_one():
+    ti = TaskInput()
+    S = 1_000_000_000
+    old, new = parking_task_msg(20 * S), parking_task_msg(S // 20)
+    assert ti.update(old) is not None
+    ti.new_episode(old, S // 20)        # stamped 20 s into the last episode: not this one's
+    assert ti.task is None and ti.update(old) is None
+    ti.new_episode(new, S // 10)        # a reset at which the new task is already in: kept
+    assert ti.task is not None
+    ti = TaskInput()                     # a task within 1 s of the frame is this episode's
+    ti.new_episode(parking_task_msg(S), S // 20)
+    assert ti.task is not None
 
 
 class SlowCO(COPolicy):

@@ -3,6 +3,7 @@ a changed controller parameter diverges at the frame an independent re-run finds
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -11,14 +12,17 @@ import sys
 import pytest
 
 from icoil.co.controller import COConfig
+from icoil.co.lowlevel import Command
 from icoil.co.node import COPolicy
-from icoil.controller_node import Frame
+from icoil.controller_node import NO_TASK, Frame
 from icoil.inputs import BoxVelocityEstimator, parking_task
 from keyspace import msgs
+from keyspace.types import deserialize, serialize
 from replay import open_recording
 from replay.cli import resim_main
 from replay.overrides import OverrideError, apply_overrides
 from replay.resim import NothingToCompareError, ResimConfig, recorded_frames, resim
+from replay.writer import RecordingWriter
 
 from ..conftest import free_port
 
@@ -52,9 +56,12 @@ def test_resim_of_the_demo_has_zero_divergence(demo_mcap, tmp_path, capsys):
 def _independent_commands(path, config):
     """A second, naive re-run: lockstep pairing by stamp (boxes and command stamped like the
     odometry), the latest task, a fresh COPolicy told the latencies the status recorded;
-    (throttle, steer, brake, reverse) per frame."""
+    (throttle, steer, brake, reverse) per frame. Where the live node answered at its deadline
+    (status "late: ..."; a loaded host's first frames) the car got a full brake holding the
+    last steering and gear, and the policy is told that; a frame braked before it was decided
+    ("late: not decided ...") or braked for want of a task is not decided here either."""
     rec = open_recording(path)
-    boxes, cmds, frames, latency = {}, {}, [], {}
+    boxes, cmds, frames, latency, detail = {}, {}, [], {}, {}
     task = None
     for m in rec.decoded(topics=["/twin/odom", "/twin/ground_truth/detections", "/twin/parking/task",
                                  "/twin/control/cmd", "/twin/icoil/status"]):
@@ -66,17 +73,26 @@ def _independent_commands(path, config):
             cmds[msgs.stamp_ns(m.msg.header)] = m.msg
         elif m.topic == "/twin/icoil/status":
             latency[m.msg.frame_stamp_ns] = (m.msg.expected_latency_ns, m.msg.latency_ns)
+            detail.setdefault(m.msg.frame_stamp_ns, m.msg.detail)
         else:
             frames.append((msgs.stamp_ns(m.msg.header), m.msg, task))
     policy, est = COPolicy(config), BoxVelocityEstimator()
     assert sum(1 for _, took in latency.values() if took > 0) > 100  # the live run measured them
-    out = []
+    out, last = [], Command(brake=1.0)
     for stamp, odom, task_msg in frames:
-        x, y, yaw, v, _ = msgs.odometry_state(odom)
-        f = Frame(stamp_ns=stamp, ego=(x, y, yaw, v, None), boxes=est.update(boxes[stamp]),
-                  task=parking_task(task_msg), latency_ns=latency[stamp][0])
-        c = policy.decide(f).command
-        policy.command_sent(stamp, c, latency[stamp][1])
+        said = detail.get(stamp, "")
+        if said == "no parking task":
+            c = Command(brake=1.0)
+        else:
+            if not said.startswith("late: not decided"):
+                x, y, yaw, v, _ = msgs.odometry_state(odom)
+                f = Frame(stamp_ns=stamp, ego=(x, y, yaw, v, None), boxes=est.update(boxes[stamp]),
+                          task=parking_task(task_msg), latency_ns=latency[stamp][0])
+                c = policy.decide(f).command
+            if said.startswith("late: "):
+                c = Command(throttle=0.0, steer=last.steer, brake=1.0, reverse=last.reverse)
+            policy.command_sent(stamp, c, latency[stamp][1])
+        last = c
         out.append((stamp, (c.throttle, c.steer, c.brake, c.reverse)))
     recorded = [(s, (c.throttle, c.steer, c.brake, c.reverse)) for s, c in sorted(cmds.items())]
     return recorded, out
@@ -111,13 +127,53 @@ def test_a_changed_parameter_diverges_where_an_independent_rerun_says(demo_mcap,
 def test_library_api_stop_at_first_and_frame_inputs(demo_mcap):
     rec = open_recording(demo_mcap)
     frames = list(recorded_frames(rec, ResimConfig()))
-    assert all(f.exact and f.boxes_msg is not None and f.task_msg is not None for f in frames)
+    # (a frame the live node had no task for yet, under load, is given none: the next test)
+    assert all(f.exact and f.boxes_msg is not None and (f.task_msg is not None or f.recorded_detail == NO_TASK)
+               for f in frames)
     assert [f.index for f in frames] == list(range(len(frames)))
     policy = COPolicy(apply_overrides(COConfig(), [REV_SPEED]))
     res = resim(rec, policy, ResimConfig(stop_at_first=True))
     assert res.diverged and res.divergent_frames == 1 and res.frames == res.first.frame + 1
     with pytest.raises(NothingToCompareError):
         list(recorded_frames(rec, ResimConfig(namespace="/car")))
+
+
+def _as_if_the_first_frame_had_no_task(src, dst):
+    """A copy of the recording in which the node answered its first frame without a task (as a
+    loaded host does when the task's callback comes after the odometry's): the recorded status
+    says NO_TASK and the command is the full brake; the task's log time is left before it."""
+    rec = open_recording(src)
+    first = min(msgs.stamp_ns(m.msg.header) for m in rec.decoded(topics=["/twin/control/cmd"]))
+    with RecordingWriter(dst) as w:
+        for m in rec.messages():
+            info = rec.topics()[m.topic]
+            data = m.data
+            if m.topic == "/twin/control/cmd":
+                msg = deserialize(data, m.typename)
+                if msgs.stamp_ns(msg.header) == first:
+                    data = serialize(msgs.vehicle_control(first, throttle=0.0, steer=0.0, brake=1.0, reverse=False,
+                                                          hand_brake=False))
+            elif m.topic == "/twin/icoil/status":
+                msg = deserialize(data, m.typename)
+                if int(msg.frame_stamp_ns) == first:
+                    data = serialize(dataclasses.replace(msg, detail=NO_TASK))
+            w.add(w.channel(m.topic, m.typename, schema_text=info.schema_text or None), data,
+                  log_time_ns=m.log_time_ns, publish_time_ns=m.publish_time_ns, sequence=m.sequence)
+    return first
+
+
+def test_a_frame_the_node_had_no_task_for_is_replayed_without_one(demo_mcap, tmp_path):
+    doctored = tmp_path / "no_task_first.mcap"
+    first = _as_if_the_first_frame_had_no_task(demo_mcap, doctored)
+    rec = open_recording(doctored)
+    frames = list(recorded_frames(rec, ResimConfig()))
+    assert frames[0].stamp_ns == first and frames[0].task_msg is None
+    assert all(f.task_msg is not None for f in frames[1:4])  # the task is the next frame's
+    res = resim(rec, COPolicy(), ResimConfig(stop_at_first=True))
+    assert res.decisions[0].detail == NO_TASK and res.decisions[0].command.brake == 1.0
+    # resim reproduced the brake; what the policy then does differs from the live run (which
+    # did decide the first frame), so a divergence, if any, comes later
+    assert res.first is None or res.first.frame > 0
 
 
 def test_overrides_reject_unknown_keys_and_wrong_kinds():
