@@ -24,6 +24,7 @@ both see the same load; both get scored and timed.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib.util
 import math
 import os
@@ -170,10 +171,14 @@ class Pipeline:
         return dt
 
 
-def run_level(level: str, frames: int, episode_frames: int, seed0: int = 0, reference=None) -> dict:
+def run_level(level: str, frames: int, episode_frames: int, seed0: int = 0, reference=None,
+              camera_size: tuple[int, int] | None = None) -> dict:
     pipes = [Pipeline()] + ([Pipeline(reference)] if reference else [])
     t_g = []
     cfg = TwinConfig()
+    if camera_size is not None:  # (the detector reads K and the size from the frames, as from camera_info)
+        cfg = dataclasses.replace(cfg, cameras=dataclasses.replace(cfg.cameras, width_px=camera_size[0],
+                                                                   height_px=camera_size[1]))
     n, seed = 0, seed0
     with TwinSim(cfg) as sim:
         bev_t = None
@@ -220,14 +225,19 @@ def main() -> int:
     ap.add_argument("--levels", nargs="+", default=["easy", "normal", "hard"])
     ap.add_argument("--seed", type=int, default=0, help="first scenario seed (default 0; 100 = the held-out check)")
     ap.add_argument("--reference", default=None, help="folder of another version of icoil/perception to compare with")
+    ap.add_argument("--camera-size", default=None, metavar="WxH",
+                    help="render the cameras at this size instead of the twin's (160x120): what the detector "
+                         "would score with other cameras (the BEV, and so the IL model, assume the default)")
     args = ap.parse_args()
+    size = tuple(int(v) for v in args.camera_size.lower().split("x")) if args.camera_size else None
     ref = load_reference(args.reference) if args.reference else None
     print(f"machine: {platform.platform()} | {platform.processor() or platform.machine()} | {os.cpu_count()} cpus | "
           f"python {platform.python_version()} | load average at start {os.getloadavg()[0]:.2f}")
     for level in args.levels:
-        r = run_level(level, args.frames, args.episode_frames, args.seed, ref)
+        r = run_level(level, args.frames, args.episode_frames, args.seed, ref, size)
         g = r["g"]
-        print(f"{level}: {r['frames']} frames, {r['episodes']} episodes from seed {args.seed}")
+        print(f"{level}: {r['frames']} frames, {r['episodes']} episodes from seed {args.seed}"
+              + (f", cameras {size[0]}x{size[1]}" if size else ""))
         for p, name in zip(r["pipes"], ("this version", f"reference {args.reference}")):
             h = np.array(p.t_h) * 1e3
             if ref:
