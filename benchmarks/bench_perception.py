@@ -12,13 +12,15 @@ h gets the tracker's predictions as hints, as the node runs it. Latency of g (BE
 is shared: latency figures depend on it).
 
     .venv/bin/python benchmarks/bench_perception.py [--frames 1000] [--levels easy normal hard] [--seed 0]
-        [--reference DIR]
+        [--reference DIR] [--camera-size WxH]
 
 ``--reference DIR``: DIR holds another version of the package (``DIR/__init__.py``,
 ``detector.py``, ...; e.g. the committed one: ``mkdir -p /tmp/ref && git archive HEAD
 icoil/perception | tar -x -C /tmp/ref`` then ``--reference /tmp/ref/icoil/perception``). Its
 detector and tracker run on the same frames, frame by frame alternating which goes first, so
-both see the same load; both get scored and timed.
+both see the same load; both get scored and timed. ``--camera-size 320x240``: the cameras
+rendered at another size than the twin's 160 x 120 (what the detector would score with the
+car's larger images; docs/perception.md, session 12).
 """
 
 from __future__ import annotations
