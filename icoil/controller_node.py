@@ -300,6 +300,7 @@ class TaskInput:
     def __init__(self):
         self.msg = None
         self.task = None
+        self.task_stamp_ns = 0  # the header stamp of the message ``task`` came from
         self.bad = 0
 
     def update(self, msg):
@@ -307,6 +308,7 @@ class TaskInput:
             self.msg = msg
             try:
                 self.task = parking_task(msg)
+                self.task_stamp_ns = msgs.stamp_ns(msg.header)
             except ValueError as exc:
                 self.bad += 1
                 raise ValueError(f"bad parking task ignored: {exc}") from exc
@@ -314,13 +316,14 @@ class TaskInput:
 
     def new_episode(self, msg, stamp_ns: int):
         """A new episode's first frame (stamped ``stamp_ns``) after the stamps went back: the
-        newest task message, ``msg``, if stamped more than 1 s after the frame, is the last
-        episode's and counts no longer; the next message is taken as usual. (Only at a reset, so
-        a clock difference between the task's sender and the odometry's never hides a task.)"""
+        task, if its message (the newest, ``msg``, or the last good one when ``msg`` is bad) is
+        stamped more than 1 s after the frame, is the last episode's and counts no longer; the
+        next message is taken as usual. (Only at a reset, so a clock difference between the
+        task's sender and the odometry's never hides a task.)"""
         try:
             self.update(msg)
         finally:
-            if self.msg is not None and msgs.stamp_ns(self.msg.header) > stamp_ns + int(1e9):
+            if self.task is not None and self.task_stamp_ns > stamp_ns + int(1e9):
                 self.task = None
 
 

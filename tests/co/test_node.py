@@ -171,6 +171,13 @@ def test_a_task_from_an_earlier_episode_counts_only_until_the_next_one():
     ti = TaskInput()                     # a task within 1 s of the frame is this episode's
     ti.new_episode(parking_task_msg(S), S // 20)
     assert ti.task is not None
+    ti = TaskInput()                     # the new episode's task is bad: the last one's is not kept
+    ti.update(old)
+    bad = parking_task_msg(S // 20)
+    bad.goal.x = float("nan")
+    with pytest.raises(ValueError):
+        ti.new_episode(bad, S // 20)
+    assert ti.task is None and ti.bad == 1
 
 
 class SlowCO(COPolicy):
