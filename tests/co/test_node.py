@@ -141,7 +141,12 @@ def test_a_new_episodes_first_frame_waits_for_its_own_task(zenoh_config):
             p_odom.publish(msgs.odometry(stamp, -1.2, 0.9, 0.0, 0.0, 0.0))
             got = cmds.wait(5.0, after=before)
             assert got is not None, f"no command for frame {stamp}"
-            return ctl.decisions[-1][1]
+            for _ in range(500):  # (the node keeps the decision just after publishing its command)
+                mine = [d for s, d in ctl.decisions if s == stamp]
+                if mine:
+                    return mine[-1]
+                time.sleep(0.01)
+            raise AssertionError(f"no decision kept for frame {stamp}")
 
         try:
             p_task.publish(parking_task_msg(3 * S))  # episode A, 3 s in
