@@ -325,6 +325,7 @@ class TaskInput:
         finally:
             if self.task is not None and self.task_stamp_ns > stamp_ns + int(1e9):
                 self.task = None
+        return self.task
 
 
 class StampBuffer:
@@ -448,8 +449,7 @@ class ControllerNode:
         drained = self._deadline.drain() if self._deadline is not None else []
         for stamp, cmd, at, arrived in drained:
             took = max(1, at - arrived)
-            if hasattr(self.policy, "command_sent"):
-                self.policy.command_sent(stamp, cmd, took)
+            self._tell_sent(stamp, cmd, took)
             if stamp == deciding:
                 mine = (cmd, took)
                 continue
@@ -492,11 +492,7 @@ class ControllerNode:
             self.policy.reset()
             self.estimator.reset()
             self._last_command = None
-            got = self.s_task.latest()
-            try:
-                self._task_input.new_episode(got[0] if got is not None else None, stamp)
-            except ValueError as exc:
-                self._warn.warning("%s", exc)
+            self._current_task(new_episode_at=stamp)
             # the last episode's boxes and BEVs are stamped later than this frame: never use them
             horizon = stamp + int(cfg.same_clock_s * 1e9)
             self.boxes_by_stamp.drop_after(horizon)
@@ -525,12 +521,11 @@ class ControllerNode:
             mine = self._settle_late(deciding=stamp)  # (CO is told what the car really got)
             if mine is None:  # (a newer frame was braked first: not seen so far)
                 mine = (deadline_brake(self._last_command), max(1, took))
-                if hasattr(self.policy, "command_sent"):
-                    self.policy.command_sent(stamp, *mine)
+                self._tell_sent(stamp, *mine)
             decision.command, took = mine  # what the car got
             decision.detail = f"{LATE}{decision.detail}"
-        elif took and hasattr(self.policy, "command_sent"):  # (publishing takes well under a ms)
-            self.policy.command_sent(stamp, decision.command, took)
+        elif took:  # (publishing takes well under a ms)
+            self._tell_sent(stamp, decision.command, took)
         self._publish(stamp, decision, expected, took, command=dl is None, late=not sent)
         if decision.path is not None:
             self._publish_path(stamp, decision.path)
@@ -578,13 +573,23 @@ class ControllerNode:
             self.episodes.append(self._episode)
         self._episode = EpisodeStats()
 
-    def _current_task(self):
+    def _current_task(self, new_episode_at: int | None = None):
+        """The task for this frame from the newest task message; at a new episode's first frame
+        (``new_episode_at``, its stamp) the last episode's task is dropped (``TaskInput.new_episode``)."""
         got = self.s_task.latest()
+        msg = got[0] if got is not None else None
         try:
-            return self._task_input.update(got[0] if got is not None else None)
+            if new_episode_at is not None:
+                return self._task_input.new_episode(msg, new_episode_at)
+            return self._task_input.update(msg)
         except ValueError as exc:
             self._warn.warning("%s", exc)
             return self._task_input.task
+
+    def _tell_sent(self, stamp: int, command: Command, took_ns: int) -> None:
+        """Tell the policy what the car got for frame ``stamp``, ``took_ns`` after its odometry."""
+        if hasattr(self.policy, "command_sent"):
+            self.policy.command_sent(stamp, command, took_ns)
 
     def _publish_command(self, stamp: int, c: Command) -> Command:
         self.p_cmd.publish(msgs.vehicle_control(stamp, throttle=c.throttle, steer=c.steer, brake=c.brake,

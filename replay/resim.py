@@ -262,16 +262,18 @@ def resim(rec: Recording, policy: Any, cfg: ResimConfig = ResimConfig(),
             result.first_stamp_ns = f.stamp_ns
         order = frame_order(last_stamp, f.stamp_ns)
         last_stamp = f.stamp_ns
+        if order == "reset":
+            policy.reset()
+            estimator.reset()
+            last_command = None
         try:
             if order == "reset":
-                policy.reset()
-                estimator.reset()
-                last_command = None
-                task_input.new_episode(f.task_msg, f.stamp_ns)
-            task = task_input.update(f.task_msg)
+                task = task_input.new_episode(f.task_msg, f.stamp_ns)
+            else:
+                task = task_input.update(f.task_msg)
         except ValueError:
             task = task_input.task
-        if f.recorded_detail.removeprefix(LATE) == NO_TASK:  # what the node had, whatever the log order
+        if f.task_msg is None:  # the node had none (recorded_frames gives none where its status says so)
             task = None
         try:  # as ControllerNode.run: a failing frame brakes
             expected, took = f.recorded_latency_ns
