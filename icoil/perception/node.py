@@ -31,6 +31,7 @@ from keyspace.keys import SENSOR_QOS
 from keyspace.node import Node
 from keyspace.ratelimit import RateLimitedLog
 
+from . import costkernel
 from .bev import BevConfig, BevTransformer
 from .calibration import CameraCalibration, Pose2D, RigCalibration
 from .detector import DetectorConfig, ObstacleDetector
@@ -65,6 +66,9 @@ class PerceptionNode:
     def __init__(self, node: Node, config: PerceptionNodeConfig | None = None) -> None:
         self.node = node
         self.config = cfg = config or PerceptionNodeConfig()
+        t0 = time.perf_counter()
+        costkernel.warm_up()  # before any frame: compiling takes ~1.4 s, loading the cache ~0.3 s
+        log.info("refinement kernel ready in %.2f s", time.perf_counter() - t0)
         ns = cfg.namespace
         self._prefix = ns.strip("/").replace("/", "_")
         self._lock = threading.Condition()

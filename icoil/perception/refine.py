@@ -33,6 +33,7 @@ import cv2
 import numpy as np
 
 from .calibration import CameraCalibration
+from .costkernel import outline_costs, warm_up
 from .errors import ConfigError
 from .solids import camera_matrix
 from .solids import placed as _placed, prism_edges as _prism_edges, solid_faces as _solid_faces
@@ -104,12 +105,27 @@ class _Views:
         ends = np.cumsum([len(p[0]) for p in pixels])
         self.parts = [(np.ascontiguousarray(self.uv1[:, e - len(p[0]):e]), self.sigma[e - len(p[0]):e])
                       for e, p in zip(ends, pixels)]  # per view: pixels 3 x n_i, signs n_i
+        # the compiled kernel's inputs (costkernel.py)
+        self._kernel_args = (np.ascontiguousarray(self.basis), np.ascontiguousarray(self.centres),
+                             np.ascontiguousarray(N, dtype=np.float64), np.ascontiguousarray(O, dtype=np.float64),
+                             np.ascontiguousarray(self.face1, dtype=np.int64),
+                             np.ascontiguousarray(self.face2, dtype=np.int64),
+                             np.ascontiguousarray(orient, dtype=np.float64),
+                             np.ascontiguousarray(edges[0], dtype=np.int64), np.ascontiguousarray(edges[1], dtype=np.int64),
+                             np.ascontiguousarray(self.uv1[0]), np.ascontiguousarray(self.uv1[1]),
+                             np.ascontiguousarray(self.sigma), np.concatenate([[0], ends]).astype(np.int64))
 
     def costs(self, poses: np.ndarray) -> np.ndarray:
         """Per candidate pose (C x 3: x, y, yaw in base_link), the sum over the pixels of
         |coverage - target|; coverage = clip(0.5 + signed distance (px) of the pixel centre
         inside the projected convex silhouette, 0, 1) (a box-filtered edge). A candidate
-        with a vertex behind a camera costs that view's every pixel."""
+        with a vertex behind a camera costs that view's every pixel. The compiled kernel
+        (costkernel.py); ``costs_numpy`` is its reference."""
+        return outline_costs(np.ascontiguousarray(poses, dtype=np.float64), *self._kernel_args)
+
+    def costs_numpy(self, poses: np.ndarray) -> np.ndarray:
+        """``costs`` in numpy (the reference of the compiled kernel; same arithmetic, some 60
+        numpy calls per evaluation)."""
         C = len(poses)
         k = np.empty((C, 5))
         k[:, :2] = poses[:, :2]
@@ -181,6 +197,7 @@ class SilhouetteRefiner:
         self._grow = np.ones((2 * self.config.exclude_margin_px + 1,) * 2, np.uint8)
         self.explained = False  # the last refine returned None because ``others`` explain the object's pixels
         self._faces: dict[bytes, tuple] = {}
+        warm_up()  # compiled (or loaded from numba's cache) now, not in the first frame's time
 
     def _views(self, verts: np.ndarray, cams: list[int], masks: list, labels: list,
                edges: tuple[np.ndarray, np.ndarray], base: np.ndarray,

@@ -88,3 +88,46 @@ def test_a_neighbour_whose_blob_merges_does_not_pull_the_fit(rig):
     assert math.hypot(x0 - far[0], y0 - far[1]) > 0.05 and cost0 > cost  # all pixels compared
     # an object whose pixels the others cover entirely is reported as explained (a piece of them)
     assert ref.refine(near, CAR, False, [front], masks, labs, others=[near]) is None and ref.explained
+
+
+def test_the_compiled_cost_equals_the_numpy_reference_on_twin_frames(monkeypatch):
+    """Every cost evaluation of the detector on twin frames (normal level: cars and
+    pedestrians, one and several views), plus candidates scattered around them and one
+    standing on a camera (a vertex behind it: the view's every pixel counts), scores the same
+    with the compiled kernel (costkernel.py) as with the numpy reference: only float32
+    rounding order differs (measured: at most 1.3e-4 on sums of tens to hundreds)."""
+    from icoil.perception.detector import ObstacleDetector
+    from icoil.perception.tracker import Tracker
+
+    from .frames import drive_frames
+
+    seen = []
+    orig = _Views.costs
+
+    def record(self, poses):
+        seen.append((self, np.array(poses, float)))
+        return orig(self, poses)
+
+    monkeypatch.setattr(_Views, "costs", record)
+    rng = np.random.default_rng(3)
+    with TwinSim() as sim:
+        det = trk = None
+        for fr, pose, _, _ in drive_frames(sim, "normal", 0, 40, every=2):
+            if det is None:
+                det, trk = ObstacleDetector(rig_of(fr)), Tracker()
+            stamp = sim.sim_time_ns
+            trk.update(stamp, det.detect({n: f.rgb for n, f in fr.items()}, pose, trk.predict(stamp)))
+    assert len(seen) > 50
+    assert {v.V for v, _ in seen} == {8, 24}, "boxes and cylinders"
+    assert max(v.nv for v, _ in seen) >= 2, "an object seen by two cameras"
+    behind = 0
+    for views, poses in seen[::3]:
+        more = poses[:1] + rng.normal(0, [0.1, 0.1, 0.5], (8, 3))
+        on_camera = np.array([[*views.centres[0][:2], 0.0]])  # the first view's camera inside the solid
+        cand = np.concatenate([poses, more, on_camera])
+        a, b = orig(views, cand), views.costs_numpy(cand)
+        assert np.allclose(a, b, rtol=1e-5, atol=1e-3), np.abs(a - b).max()
+        if views.nv == 1:
+            assert a[-1] == views.n_px
+            behind += 1
+    assert behind > 10
