@@ -491,7 +491,7 @@ class ObstacleDetector:
             return (hint[0][0], hint[0][1], hint[0][2], length, width, True), self._track_cost[hint[1]]
         out = self._refiner.refine((bx, by, byaw), (length, width, prior.height_m), prior.round, cams,
                                    self._masks[cls], self._labels[cls], seed=None if hint is None else hint[0],
-                                   others=others, starts=starts)
+                                   others=others, starts=starts, clean=not any(self._noisy[c] for c in cams))
         if out is None:
             return (None if self._refiner.explained else fit), math.inf
         (x, y, yaw), cost = out

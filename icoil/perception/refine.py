@@ -51,7 +51,10 @@ class RefineConfig:
     step_xy_m: float = 0.02  # first coordinate-descent step
     step_yaw_deg: float = 4.0
     levels: int = 2  # step sizes (halved after each)
-    max_moves: int = 4  # moves per step size
+    # ... for cylinders seen in clean images only (None: ``levels``): down to 2.5 mm steps (a
+    # pedestrian's 12 cm box needs its centre within 4 cm; on noisy images finer steps follow the noise)
+    clean_round_levels: int | None = 4
+    max_moves: int = 16  # moves per step size (a cap; the descent stops when no probe is better)
     roi_margin_px: int = 5
     min_points: int = 3  # a camera takes part when it gave this many silhouette points
     cylinder_sides: int = 12
@@ -66,7 +69,8 @@ class RefineConfig:
 
     def __post_init__(self) -> None:
         if (self.levels < 1 or self.max_moves < 1 or self.step_xy_m <= 0 or self.step_yaw_deg <= 0
-                or self.seeded_levels < 1 or not self.start_yaws_deg or self.cylinder_sides < 3):
+                or self.seeded_levels < 1 or not self.start_yaws_deg or self.cylinder_sides < 3
+                or (self.clean_round_levels is not None and self.clean_round_levels < 1)):
             raise ConfigError(f"bad refinement config {self}")
 
 
@@ -271,7 +275,7 @@ class SilhouetteRefiner:
     def refine(self, pose: tuple[float, float, float], size: tuple[float, float, float], round_: bool,
                cams: list[int], masks: list, labels: list, *, seed: tuple[float, float, float] | None = None,
                others: list[tuple[float, float, float]] = (), starts: list[tuple[float, float, float]] = (),
-               ) -> tuple[tuple[float, float, float], float] | None:
+               clean: bool = False) -> tuple[tuple[float, float, float], float] | None:
         """Best (x, y, yaw) in base_link and its mean cost per compared pixel (0 = a perfect
         match, 1 = all wrong), or None when no camera view is usable.
 
@@ -284,7 +288,10 @@ class SilhouetteRefiner:
         ``others``: poses (base_link) of the other objects of the class this frame; with
         ``exclude_others`` the pixels their solids cover are not compared (a neighbour whose
         blob merges with this one's does not pull the fit). ``starts``: more start poses, scored
-        with the start grid (the best of all begins the descent)."""
+        with the start grid (the best of all begins the descent). ``clean``: every camera's
+        image is noise-free (the detector's estimate); a cylinder then descends through
+        ``clean_round_levels`` step sizes (down to 2.5 mm: a far pedestrian's 12 cm box needs
+        its centre within 4 cm; on noisy images the finer steps follow the noise)."""
         cfg = self.config
         length, width, height = size
         base = _solid(length, width, height, round_, cfg.cylinder_sides)
@@ -300,13 +307,14 @@ class SilhouetteRefiner:
             return views.costs(np.asarray(ps, float).reshape(-1, 3))
 
         dims = (0, 1) if round_ else (0, 1, 2)
+        all_levels = cfg.clean_round_levels if round_ and clean and cfg.clean_round_levels else cfg.levels
         if seed is not None and not (round_ and not cfg.seed_round):
-            levels = min(cfg.seeded_levels, cfg.levels)
+            levels = min(cfg.seeded_levels, all_levels)
             p, c = self._descend(costs, self._starts(pose, size, round_) + [tuple(seed)] + list(starts), dims, levels,
-                                 cfg.levels - levels)
+                                 all_levels - levels)
             if c / n_px <= cfg.seeded_max_cost:
                 return p, c / n_px
-        p, c = self._descend(costs, self._starts(pose, size, round_) + list(starts), dims, cfg.levels, 0)
+        p, c = self._descend(costs, self._starts(pose, size, round_) + list(starts), dims, all_levels, 0)
         return p, c / n_px
 
     def _starts(self, pose: tuple[float, float, float], size: tuple[float, float, float], round_: bool) -> list:

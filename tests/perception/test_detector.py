@@ -559,8 +559,12 @@ def test_of_the_pieces_of_a_split_parked_car_the_best_matched_is_kept(sim):
     the front and right cameras' seam gives three contact clusters; the one with the most
     points refines to a pose 29 deg and 8 cm off, the two smaller ones to the right pose.
     The kept box is now the piece whose silhouette matched best (mean refinement cost), not
-    the best supported (DetectorConfig.split_by_cost). Measured: 0 deg, 2.4 cm (before: 29 deg)."""
+    the best supported (DetectorConfig.split_by_cost). Measured: 0 deg, 2.4 cm (before: 29 deg).
+    That was with the descent capped at 4 moves per step size; run to convergence (the
+    default since session 13) the largest piece also refines to 8 deg, so the rule is shown
+    with the capped search, and the default is checked as well."""
     from icoil.perception.detector import DetectorConfig
+    from icoil.perception.refine import RefineConfig
     from twin.scenarios import make_scenario
 
     sim.reset(make_scenario("normal", 1))
@@ -579,5 +583,73 @@ def test_of_the_pieces_of_a_split_parked_car_the_best_matched_is_kept(sim):
         d = min(ds, key=lambda d: math.hypot(d.x_m - car.x_m, d.y_m - car.y_m))
         return math.degrees(abs(math.remainder(d.yaw_rad - car.yaw_rad, math.pi)))
 
-    assert yaw_err(DetectorConfig(split_by_cost=False)) > 20
+    capped = RefineConfig(max_moves=4, clean_round_levels=None)
+    assert yaw_err(DetectorConfig(split_by_cost=False, refine=capped)) > 20
+    assert yaw_err(DetectorConfig(refine=capped)) < 5
     assert yaw_err(DetectorConfig()) < 5
+
+
+def _bench_frame(sim, level: str, seed: int, frames: int):
+    """The twin after ``frames`` steps of benchmarks/bench_perception.py's drive (forward,
+    steering sweep): its images, the rig, the ego pose and the ground truth."""
+    from twin.scenarios import make_scenario
+
+    sim.reset(make_scenario(level, seed))
+    for k in range(frames):
+        sim.set_command(DriveCommand(throttle=0.35, steer=0.6 * math.sin(0.07 * k + seed)))
+        assert sim.step().outcome is None
+    fr = sim.render()
+    return {n: f.rgb for n, f in fr.items()}, rig_of(fr), pose_of(sim), sim.objects(include_walls=False)
+
+
+def test_a_far_parked_cars_heading_is_found_when_the_descent_runs_to_convergence(sim):
+    """Normal seed 8, frame 4 of the bench's drive: a parked car 2 m from the footprint
+    centre, whose start pose is well off in heading. The descent capped at 4 moves per step
+    size (the old default) stopped 51 deg off while still improving; run until no probe is
+    better (max_moves 16) it ends 2 deg off. Over the first 25 frames of the 22 normal
+    tuning episodes, raw car headings > 20 deg off: 174 -> 122 of 1003 (docs/perception.md)."""
+    from icoil.perception.detector import DetectorConfig
+    from icoil.perception.refine import RefineConfig
+
+    images, rig, pose, truth = _bench_frame(sim, "normal", 8, 4)
+
+    def yaw_errs(cfg):
+        ds = [d for d in ObstacleDetector(rig, cfg).detect(images, pose) if d.class_id == "parked_car"]
+        out = []
+        for g in truth:
+            near = [d for d in ds if math.hypot(d.x_m - g.x_m, d.y_m - g.y_m) < 0.25]
+            if g.kind == "parked_car" and near:
+                d = min(near, key=lambda d: math.hypot(d.x_m - g.x_m, d.y_m - g.y_m))
+                out.append(math.degrees(abs(math.remainder(d.yaw_rad - g.yaw_rad, math.pi))))
+        return out
+
+    capped, converged = yaw_errs(DetectorConfig(refine=RefineConfig(max_moves=4))), yaw_errs(DetectorConfig())
+    assert len(converged) == len(capped)
+    worst = int(np.argmax(capped))
+    assert capped[worst] > 40 and converged[worst] < 5, (capped, converged)
+    assert max(converged) < 10  # and no other car got worse than the cap left it (measured: 6.2 deg both)
+
+
+def test_a_far_pedestrian_in_a_clean_image_is_placed_with_the_finer_steps(sim):
+    """Normal seed 13, frame 17 of the bench's drive: a pedestrian 1.8 m away (clean images).
+    Its 12 cm box needs the centre within 4 cm for IoU 0.5; the descent's last step of 1 cm
+    left it 4.7 cm off, two more halvings (``RefineConfig.clean_round_levels`` 4: down to
+    2.5 mm) place it 1.6 cm off. Over the first 25 frames of the normal tuning episodes,
+    pedestrians within 2.2 m more than 4 cm off: 115 -> 99 of 841."""
+    from icoil.perception.detector import DetectorConfig
+    from icoil.perception.refine import RefineConfig
+
+    images, rig, pose, truth = _bench_frame(sim, "normal", 13, 17)
+    def reach(g):  # from the ego footprint's centre (base_link x = 0.18 m)
+        x, y = pose.to_local(np.array([[g.x_m, g.y_m]]))[0]
+        return math.hypot(x - 0.18, y)
+
+    ped = min((g for g in truth if g.kind == PEDESTRIAN), key=lambda g: abs(reach(g) - 1.77))
+    assert abs(reach(ped) - 1.77) < 0.02
+
+    def err(cfg):
+        ds = [d for d in ObstacleDetector(rig, cfg).detect(images, pose) if d.class_id == PEDESTRIAN]
+        return min(math.hypot(d.x_m - ped.x_m, d.y_m - ped.y_m) for d in ds)
+
+    assert err(DetectorConfig(refine=RefineConfig(clean_round_levels=None))) > 0.04
+    assert err(DetectorConfig()) < 0.025
