@@ -1,4 +1,5 @@
-"""The silhouette refinement's cost evaluation (refine.py, ``_Views.costs``) compiled with numba.
+"""The silhouette refinement's cost evaluation (refine.py, ``_Views.costs``) and its
+coordinate descent (``SilhouetteRefiner._descend``) compiled with numba.
 
 One call scores C candidate poses of one solid against every camera view that sees it: per
 view, the solid's vertices are projected (the per-view basis of ``_Views``), the outline's
@@ -15,9 +16,13 @@ session 13). The kernel does the same arithmetic in the same precision (the line
 rounded to float32, the pixels' distances in float32, the sums in float64); it differs from
 the reference only in the order of float32 roundings (BLAS's), which the tests bound.
 
+``descend`` is the refinement's search loop around it (the start pick, the probes of each
+move, the step halving); in Python its list building and per-move conversions had become
+a tenth of h's time once the descent ran to convergence.
+
 Compiled on first use and cached on disk (``cache=True``: beside this file, or numba's
-user cache dir where that is not writable); ``warm_up`` compiles (or loads) it ahead of the
-first frame.
+user cache dir where that is not writable); ``warm_up`` compiles (or loads) both ahead of
+the first frame.
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["outline_costs", "warm_up"]
+__all__ = ["outline_costs", "descend", "warm_up"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -113,9 +118,68 @@ def outline_costs(poses, basis, centres, face_n, face_o, face1, face2, orient, e
     return out
 
 
+@numba.njit(cache=True, nogil=True)
+def descend(starts, dims, step0, levels, max_moves, min_sep_rad, basis, centres, face_n, face_o, face1, face2,
+            orient, edge_i, edge_j, u, v, sigma, ends):
+    """Coordinate descent of ``outline_costs`` (refine.py ``SilhouetteRefiner._descend``, which
+    documents it): all ``starts`` (S x 3) scored; from the best one and the best one whose
+    heading differs by more than ``min_sep_rad`` (mod pi), ``levels`` step sizes (``step0`` 3,
+    halved after each), at each up to ``max_moves`` moves to the best of the 2 x len(dims)
+    probes while one is better. Returns (pose 3, summed cost)."""
+    args = (basis, centres, face_n, face_o, face1, face2, orient, edge_i, edge_j, u, v, sigma, ends)
+    c0 = outline_costs(starts, *args)
+    order = np.argsort(c0, kind="mergesort")
+    pick = [order[0]]
+    y0 = starts[order[0], 2]
+    for n in range(1, len(order)):
+        k = order[n]
+        if abs(((starts[k, 2] - y0) + np.pi / 2) % np.pi - np.pi / 2) > min_sep_rad:
+            pick.append(k)
+            break
+    m = len(pick)
+    best_p = np.empty((m, 3))
+    best_c = np.empty(m)
+    for j in range(m):
+        best_p[j] = starts[pick[j]]
+        best_c[j] = c0[pick[j]]
+    nd = len(dims)
+    nprobe = 2 * nd
+    active = np.ones(m, np.bool_)
+    probes = np.empty((m * nprobe, 3))
+    steps = np.empty(3)
+    for lev in range(levels):
+        for d in range(3):
+            steps[d] = step0[d] / 2 ** lev
+        active[:] = True
+        for _ in range(max_moves):
+            ids = np.flatnonzero(active)
+            if len(ids) == 0:
+                break
+            n = 0
+            for j in ids:
+                for d in dims:
+                    for sgn in (1.0, -1.0):
+                        probes[n] = best_p[j]
+                        probes[n, d] += sgn * steps[d]
+                        n += 1
+            c = outline_costs(probes[:n], *args)
+            for i in range(len(ids)):
+                j = ids[i]
+                k = i * nprobe + np.argmin(c[i * nprobe:(i + 1) * nprobe])
+                if c[k] < best_c[j]:
+                    best_p[j] = probes[k]
+                    best_c[j] = c[k]
+                else:
+                    active[j] = False
+    j = np.argmin(best_c)
+    return best_p[j].copy(), best_c[j]
+
+
 def warm_up() -> None:
-    """Compiles (or loads from the cache) ``outline_costs`` for the dtypes ``_Views`` passes."""
+    """Compiles (or loads from the cache) the kernels for the dtypes ``_Views`` passes."""
     f8, f4, i8 = np.float64, np.float32, np.int64
-    outline_costs(np.zeros((1, 3), f8), np.zeros((1, 5, 3), f8), np.zeros((1, 3), f8), np.zeros((1, 3), f8),
-                  np.zeros(1, f8), np.zeros(1, i8), np.zeros(1, i8), np.zeros(1, f8), np.zeros(1, i8),
-                  np.zeros(1, i8), np.zeros(1, f4), np.zeros(1, f4), np.zeros(1, f4), np.zeros(2, i8))
+    views = (np.zeros((1, 5, 3), f8), np.zeros((1, 3), f8), np.zeros((1, 3), f8), np.zeros(1, f8),
+             np.zeros(1, i8), np.zeros(1, i8), np.zeros(1, f8), np.zeros(1, i8), np.zeros(1, i8),
+             np.zeros(1, f4), np.zeros(1, f4), np.zeros(1, f4), np.zeros(2, i8))
+    outline_costs(np.zeros((1, 3), f8), *views)
+    descend(np.zeros((1, 3), f8), np.zeros(1, i8), np.ones(3, f8), 1, 1, 0.1, *views)

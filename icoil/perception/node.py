@@ -67,7 +67,7 @@ class PerceptionNode:
         self.node = node
         self.config = cfg = config or PerceptionNodeConfig()
         t0 = time.perf_counter()
-        costkernel.warm_up()  # before any frame: compiling takes ~1.4 s, loading the cache ~0.3 s
+        costkernel.warm_up()  # before any frame: compiling takes ~7 s once per machine, loading the cache ~0.2 s
         log.info("refinement kernel ready in %.2f s", time.perf_counter() - t0)
         ns = cfg.namespace
         self._prefix = ns.strip("/").replace("/", "_")

@@ -33,7 +33,7 @@ import cv2
 import numpy as np
 
 from .calibration import CameraCalibration
-from .costkernel import outline_costs, warm_up
+from .costkernel import descend, outline_costs, warm_up
 from .errors import ConfigError
 from .solids import camera_matrix
 from .solids import placed as _placed, prism_edges as _prism_edges, solid_faces as _solid_faces
@@ -74,50 +74,82 @@ class RefineConfig:
             raise ConfigError(f"bad refinement config {self}")
 
 
+_BLOCKS: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}  # per (camera matrix, solid): projection basis, centre
+_SOLIDS: dict[bytes, tuple] = {}  # per (solid, edges): the kernel's face and edge arrays
+
+
+def _view_block(P: np.ndarray, base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One camera's projection basis of the solid (5 x 3V, ``_Views``) and its centre in
+    base_link (P [c; 1] = 0); computed once per camera and solid."""
+    key = P.tobytes() + base.tobytes()
+    out = _BLOCKS.get(key)
+    if out is None:
+        A, B, Cz, D = (P[:, i] for i in range(4))
+        vx, vy, vz = (base[:, i, None] for i in range(3))  # V x 1
+        V = len(base)
+        basis = np.stack([np.broadcast_to(A, (V, 3)), np.broadcast_to(B, (V, 3)),
+                          A * vx + B * vy, B * vx - A * vy, Cz * vz + D]).reshape(5, V * 3)
+        out = (basis, -np.linalg.solve(P[:, :3], P[:, 3]))
+        if len(_BLOCKS) < 1024:
+            _BLOCKS[key] = out
+    return out
+
+
+def _solid_arrays(base: np.ndarray, edges: tuple[np.ndarray, np.ndarray], faces_of: tuple | None) -> tuple:
+    """(face normals F x 3, offsets F, first and second face of each edge E, orientation E,
+    edge vertex indices i, j E) as the kernel takes them; computed once per solid."""
+    key = base.tobytes() + edges[0].tobytes() + edges[1].tobytes()
+    out = _SOLIDS.get(key)
+    if out is None:
+        N, O, faces, orient = faces_of if faces_of is not None else _solid_faces(base, edges)
+        f8, i8 = np.float64, np.int64
+        out = (np.ascontiguousarray(N, dtype=f8), np.ascontiguousarray(O, dtype=f8),
+               np.ascontiguousarray(faces[:, 0], dtype=i8), np.ascontiguousarray(faces[:, 1], dtype=i8),
+               np.ascontiguousarray(orient, dtype=f8), np.ascontiguousarray(edges[0], dtype=i8),
+               np.ascontiguousarray(edges[1], dtype=i8))
+        if len(_SOLIDS) < 64:
+            _SOLIDS[key] = out
+    return out
+
+
 class _Views:
     """All cameras' shares of one object: the informative pixels of each region of interest
-    (centres u, v, all views concatenated) and their target (1 = the class, 0 = background).
-    One cost evaluation covers every view (each view's lines are evaluated on all pixels and
-    masked to its own: cheaper than a call per view at these sizes).
+    (centres u, v, all views concatenated, each view's range in ``ends``) and their target
+    (1 = the class, 0 = background). One cost evaluation covers every view; each view's lines
+    are evaluated on its own pixels.
 
     Projection of the solid (object-frame vertices ``base`` V x 3) at pose (x, y, yaw): with
     P = [A B Cz D] (columns), h_k = x A + y B + cos(yaw) U_k + sin(yaw) W_k + Z_k, where
-    U_k = A vx_k + B vy_k, W_k = B vx_k - A vy_k, Z_k = Cz vz_k + D: one matmul per call."""
+    U_k = A vx_k + B vy_k, W_k = B vx_k - A vy_k, Z_k = Cz vz_k + D: one matmul per call.
+    The per-camera basis and the solid's face arrays are computed once (``_view_block``,
+    ``_solid_arrays``)."""
 
     def __init__(self, Ps: list[np.ndarray], pixels: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
                  edges: tuple[np.ndarray, np.ndarray], base: np.ndarray, faces_of: tuple | None = None) -> None:
-        P = np.stack(Ps)  # nv x 3 x 4
-        A, B, Cz, D = (P[:, None, :, i] for i in range(4))  # nv x 1 x 3
-        vx, vy, vz = (base[None, :, i, None] for i in range(3))  # 1 x V x 1
-        V = len(base)
-        self.basis = np.stack([np.broadcast_to(A, (len(P), V, 3)), np.broadcast_to(B, (len(P), V, 3)),
-                               A * vx + B * vy, B * vx - A * vy, Cz * vz + D], axis=1).reshape(len(P), 5, V * 3)
-        self.nv, self.V = len(P), V
-        self.edges = edges
+        blocks = [_view_block(P, base) for P in Ps]
+        self.basis = np.stack([b[0] for b in blocks])  # nv x 5 x 3V
         # analytic silhouette: an edge is on the outline when exactly one of its two faces
         # faces the camera (camera centre c: P [c; 1] = 0)
-        self.centres = np.stack([-np.linalg.solve(p[:, :3], p[:, 3]) for p in P])  # nv x 3
-        N, O, faces, orient = faces_of if faces_of is not None else _solid_faces(base, edges)
-        self.face_n, self.face_o = N, O
-        self.face1, self.face2, self.orient = faces[:, 0], faces[:, 1], orient
+        self.centres = np.stack([b[1] for b in blocks])  # nv x 3
+        self.nv, self.V = len(Ps), len(base)
+        self.edges = edges
+        solid = _solid_arrays(base, edges, faces_of)
+        self.face_n, self.face_o, self.face1, self.face2, self.orient = solid[:5]
         u = np.concatenate([p[0] for p in pixels])
         v = np.concatenate([p[1] for p in pixels])
         self.uv1 = np.stack([u, v, np.ones_like(u)]).astype(np.float32)  # 3 x N
         t = np.concatenate([p[2] for p in pixels]).astype(np.float32)
         self.sigma = 1.0 - 2.0 * t  # |clip(0.5 + d) - t| = clip(0.5 + sigma d) for t in {0, 1}
         self.n_px = len(u)
-        ends = np.cumsum([len(p[0]) for p in pixels])
-        self.parts = [(np.ascontiguousarray(self.uv1[:, e - len(p[0]):e]), self.sigma[e - len(p[0]):e])
-                      for e, p in zip(ends, pixels)]  # per view: pixels 3 x n_i, signs n_i
+        self.ends = np.cumsum([0] + [len(p[0]) for p in pixels]).astype(np.int64)
         # the compiled kernel's inputs (costkernel.py)
-        self._kernel_args = (np.ascontiguousarray(self.basis), np.ascontiguousarray(self.centres),
-                             np.ascontiguousarray(N, dtype=np.float64), np.ascontiguousarray(O, dtype=np.float64),
-                             np.ascontiguousarray(self.face1, dtype=np.int64),
-                             np.ascontiguousarray(self.face2, dtype=np.int64),
-                             np.ascontiguousarray(orient, dtype=np.float64),
-                             np.ascontiguousarray(edges[0], dtype=np.int64), np.ascontiguousarray(edges[1], dtype=np.int64),
-                             np.ascontiguousarray(self.uv1[0]), np.ascontiguousarray(self.uv1[1]),
-                             np.ascontiguousarray(self.sigma), np.concatenate([[0], ends]).astype(np.int64))
+        self._kernel_args = (self.basis, self.centres) + solid + (self.uv1[0].copy(), self.uv1[1].copy(),
+                                                                  self.sigma, self.ends)
+
+    @property
+    def parts(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per view: its pixels (3 x n_i) and signs (n_i) (``costs_numpy``)."""
+        return [(np.ascontiguousarray(self.uv1[:, a:b]), self.sigma[a:b]) for a, b in zip(self.ends, self.ends[1:])]
 
     def costs(self, poses: np.ndarray) -> np.ndarray:
         """Per candidate pose (C x 3: x, y, yaw in base_link), the sum over the pixels of
@@ -200,7 +232,6 @@ class SilhouetteRefiner:
         self._band = np.ones((2 * self.config.band_px + 1,) * 2, np.uint8)
         self._grow = np.ones((2 * self.config.exclude_margin_px + 1,) * 2, np.uint8)
         self.explained = False  # the last refine returned None because ``others`` explain the object's pixels
-        self._faces: dict[bytes, tuple] = {}
         warm_up()  # compiled (or loaded from numba's cache) now, not in the first frame's time
 
     def _views(self, verts: np.ndarray, cams: list[int], masks: list, labels: list,
@@ -267,10 +298,7 @@ class SilhouetteRefiner:
             return None
         if not Ps:
             return None
-        key = base.tobytes()
-        if key not in self._faces:  # per solid (class size), computed once
-            self._faces[key] = _solid_faces(base, edges)
-        return _Views(Ps, pixels, edges, base, self._faces[key])
+        return _Views(Ps, pixels, edges, base)  # (the solid's faces are computed once: _solid_arrays)
 
     def refine(self, pose: tuple[float, float, float], size: tuple[float, float, float], round_: bool,
                cams: list[int], masks: list, labels: list, *, seed: tuple[float, float, float] | None = None,
@@ -303,18 +331,15 @@ class SilhouetteRefiner:
             return None
         n_px = max(views.n_px, 1)
 
-        def costs(ps):
-            return views.costs(np.asarray(ps, float).reshape(-1, 3))
-
         dims = (0, 1) if round_ else (0, 1, 2)
         all_levels = cfg.clean_round_levels if round_ and clean and cfg.clean_round_levels else cfg.levels
         if seed is not None and not (round_ and not cfg.seed_round):
             levels = min(cfg.seeded_levels, all_levels)
-            p, c = self._descend(costs, self._starts(pose, size, round_) + [tuple(seed)] + list(starts), dims, levels,
+            p, c = self._descend(views, self._starts(pose, size, round_) + [tuple(seed)] + list(starts), dims, levels,
                                  all_levels - levels)
             if c / n_px <= cfg.seeded_max_cost:
                 return p, c / n_px
-        p, c = self._descend(costs, self._starts(pose, size, round_) + list(starts), dims, all_levels, 0)
+        p, c = self._descend(views, self._starts(pose, size, round_) + list(starts), dims, all_levels, 0)
         return p, c / n_px
 
     def _starts(self, pose: tuple[float, float, float], size: tuple[float, float, float], round_: bool) -> list:
@@ -334,44 +359,16 @@ class SilhouetteRefiner:
                 out.append((x + c * u - sn * v, y + sn * u + c * v, a))
         return out
 
-    def _descend(self, costs, starts: list, dims: tuple[int, ...], levels: int, skip: int):
+    def _descend(self, views: _Views, starts: list, dims: tuple[int, ...], levels: int, skip: int):
         """Coordinate descent, in lockstep (one batched cost call per move), from the best of
         ``starts`` and the best start of another heading (mod pi, > 20 deg away), so that a
         better initial cost of a wrong heading does not decide alone: ``levels`` step sizes,
-        the first halved ``skip`` times from the configured step. Returns (pose, summed cost)."""
+        the first halved ``skip`` times from the configured step. Returns (pose, summed cost).
+        Each move's probes are one batched cost evaluation; the loop itself is compiled
+        (costkernel.descend: in Python its list building and per-move conversions were about
+        a tenth of h's time once the descent ran to convergence)."""
         cfg = self.config
-        c0 = costs(starts)
-        order = np.argsort(c0, kind="stable")
-        pick = [int(order[0])]
-        y0 = starts[pick[0]][2]
-        for k in order[1:]:
-            if abs(((starts[k][2] - y0) + math.pi / 2) % math.pi - math.pi / 2) > math.radians(20):
-                pick.append(int(k))
-                break
-        best_p = [list(starts[k]) for k in pick]
-        best_c = [float(c0[k]) for k in pick]
-        step0 = [cfg.step_xy_m / 2 ** skip, cfg.step_xy_m / 2 ** skip, math.radians(cfg.step_yaw_deg) / 2 ** skip]
-        nprobe = 2 * len(dims)
-        for lev in range(levels):
-            steps = [s / 2 ** lev for s in step0]
-            active = list(range(len(best_p)))
-            for _ in range(cfg.max_moves):  # best of the 2 x dims probes, until none is better
-                probes = []
-                for j in active:
-                    for d in dims:
-                        for sgn in (1.0, -1.0):
-                            q = list(best_p[j])
-                            q[d] += sgn * steps[d]
-                            probes.append(q)
-                c = costs(probes)
-                still = []
-                for i, j in enumerate(active):
-                    k = int(np.argmin(c[i * nprobe:(i + 1) * nprobe]))
-                    if c[i * nprobe + k] < best_c[j]:
-                        best_p[j], best_c[j] = probes[i * nprobe + k], float(c[i * nprobe + k])
-                        still.append(j)
-                active = still
-                if not active:
-                    break
-        j = int(np.argmin(best_c))
-        return (best_p[j][0], best_p[j][1], best_p[j][2]), best_c[j]
+        step0 = np.array([cfg.step_xy_m, cfg.step_xy_m, math.radians(cfg.step_yaw_deg)]) / 2 ** skip
+        p, c = descend(np.asarray(starts, dtype=np.float64).reshape(-1, 3), np.asarray(dims, dtype=np.int64), step0,
+                       levels, cfg.max_moves, math.radians(20), *views._kernel_args)
+        return (float(p[0]), float(p[1]), float(p[2])), float(c)

@@ -3,6 +3,7 @@ published camera calibration (masks drawn by projecting known solids)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import cv2
@@ -91,24 +92,26 @@ def test_a_neighbour_whose_blob_merges_does_not_pull_the_fit(rig):
 
 
 def test_the_compiled_cost_equals_the_numpy_reference_on_twin_frames(monkeypatch):
-    """Every cost evaluation of the detector on twin frames (normal level: cars and
-    pedestrians, one and several views), plus candidates scattered around them and one
-    standing on a camera (a vertex behind it: the view's every pixel counts), scores the same
-    with the compiled kernel (costkernel.py) as with the numpy reference: only float32
-    rounding order differs (measured: at most 1.3e-4 on sums of tens to hundreds)."""
+    """Every refinement of the detector on twin frames (normal level: cars and pedestrians,
+    one and several views): its start poses, candidates scattered around them and one standing
+    on a camera (a vertex behind it: the view's every pixel counts) score the same with the
+    compiled kernel (costkernel.py) as with the numpy reference: only float32 rounding order
+    differs (measured: at most 1.3e-4 on sums of tens to hundreds). And the compiled descent
+    ends where no probe of its last step is better and no worse than its best start."""
     from icoil.perception.detector import ObstacleDetector
     from icoil.perception.tracker import Tracker
 
     from .frames import drive_frames
 
     seen = []
-    orig = _Views.costs
+    orig = SilhouetteRefiner._descend
 
-    def record(self, poses):
-        seen.append((self, np.array(poses, float)))
-        return orig(self, poses)
+    def record(self, views, starts, dims, levels, skip):
+        out = orig(self, views, starts, dims, levels, skip)
+        seen.append((self, views, np.array(starts, float), dims, levels, skip, out))
+        return out
 
-    monkeypatch.setattr(_Views, "costs", record)
+    monkeypatch.setattr(SilhouetteRefiner, "_descend", record)
     rng = np.random.default_rng(3)
     with TwinSim() as sim:
         det = trk = None
@@ -117,17 +120,28 @@ def test_the_compiled_cost_equals_the_numpy_reference_on_twin_frames(monkeypatch
                 det, trk = ObstacleDetector(rig_of(fr)), Tracker()
             stamp = sim.sim_time_ns
             trk.update(stamp, det.detect({n: f.rgb for n, f in fr.items()}, pose, trk.predict(stamp)))
-    assert len(seen) > 50
-    assert {v.V for v, _ in seen} == {8, 24}, "boxes and cylinders"
-    assert max(v.nv for v, _ in seen) >= 2, "an object seen by two cameras"
-    behind = 0
-    for views, poses in seen[::3]:
-        more = poses[:1] + rng.normal(0, [0.1, 0.1, 0.5], (8, 3))
+    assert len(seen) > 30
+    assert {v.V for _, v, *_ in seen} == {8, 24}, "boxes and cylinders"
+    assert max(v.nv for _, v, *_ in seen) >= 2, "an object seen by two cameras"
+    behind = same = 0
+    cfg = seen[0][0].config
+    uncapped = SilhouetteRefiner(seen[0][0].cameras, dataclasses.replace(cfg, max_moves=100_000))
+    for _, views, starts, dims, levels, skip, (p, c) in seen:
+        more = starts[:1] + rng.normal(0, [0.1, 0.1, 0.5], (8, 3))
         on_camera = np.array([[*views.centres[0][:2], 0.0]])  # the first view's camera inside the solid
-        cand = np.concatenate([poses, more, on_camera])
-        a, b = orig(views, cand), views.costs_numpy(cand)
+        cand = np.concatenate([starts, more, on_camera])
+        a, b = views.costs(cand), views.costs_numpy(cand)
         assert np.allclose(a, b, rtol=1e-5, atol=1e-3), np.abs(a - b).max()
         if views.nv == 1:
             assert a[-1] == views.n_px
             behind += 1
+        # the descent: no worse than its best start; without the cap on moves it ends where no
+        # probe of its finest step is better, and the default cap (16) seldom cuts it short
+        assert c <= a[:len(starts)].min() and c == pytest.approx(views.costs(np.array([p]))[0])
+        pu, cu = orig(uncapped, views, starts, dims, levels, skip)  # (not the recording wrapper)
+        fine = np.array([cfg.step_xy_m, cfg.step_xy_m, math.radians(cfg.step_yaw_deg)]) / 2 ** (skip + levels - 1)
+        probes = np.array([np.add(pu, sgn * fine[d] * np.eye(3)[d]) for d in dims for sgn in (1, -1)])
+        assert views.costs(probes).min() >= cu and cu <= c
+        same += int(np.allclose(p, pu))
     assert behind > 10
+    assert same >= 0.9 * len(seen), (same, len(seen))
