@@ -17,8 +17,9 @@ rounded to float32, the pixels' distances in float32, the sums in float64); it d
 the reference only in the order of float32 roundings (BLAS's), which the tests bound.
 
 ``descend`` is the refinement's search loop around it (the start pick, the probes of each
-move, the step halving); in Python its list building and per-move conversions had become
-a tenth of h's time once the descent ran to convergence.
+move, the step halving); in Python its list building and per-move conversions grew with
+the descent run to convergence (compiled, with refine.py's per-camera arrays cached: h 0.89x
+on normal).
 
 Compiled on first use and cached on disk (``cache=True``: beside this file, or numba's
 user cache dir where that is not writable); ``warm_up`` compiles (or loads) both ahead of
