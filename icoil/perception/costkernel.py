@@ -36,14 +36,14 @@ __all__ = ["outline_costs", "descend", "warm_up"]
 
 @numba.njit(cache=True, nogil=True)
 def outline_costs(poses, basis, centres, face_n, face_o, face1, face2, orient, edge_i, edge_j,
-                  u, v, sigma, starts):
+                  u, v, sigma, ends):
     """Summed |coverage - target| per candidate.
 
     poses C x 3 (x, y, yaw in base_link); basis nv x 5 x 3V (``_Views.basis``); centres nv x 3
     (camera centres in base_link); face_n F x 3, face_o F (solids.solid_faces); face1, face2,
     orient E (the faces of each edge, its orientation); edge_i, edge_j E (vertex indices);
-    u, v, sigma N float32 (all views' compared pixels, concatenated); starts nv + 1 (each view's
-    pixel range). Returns C float64."""
+    u, v, sigma N float32 (all views' compared pixels, concatenated); ends nv + 1 (view i's
+    pixels are ends[i]:ends[i + 1]). Returns C float64."""
     C = poses.shape[0]
     nv = basis.shape[0]
     V = basis.shape[2] // 3
@@ -54,13 +54,13 @@ def outline_costs(poses, basis, centres, face_n, face_o, face1, face2, orient, e
     uvy = np.empty(V)
     front = np.empty(F, np.bool_)
     lines = np.empty((E, 3), np.float32)
-    dist = np.empty(starts[-1] - starts[0] if nv else 0, np.float32)
+    dist = np.empty(ends[-1] - ends[0], np.float32)
     for c in range(C):
         px, py, yaw = poses[c, 0], poses[c, 1], poses[c, 2]
         co, sn = np.cos(yaw), np.sin(yaw)
         k = (px, py, co, sn, 1.0)
         for i in range(nv):
-            lo, hi = starts[i], starts[i + 1]
+            lo, hi = ends[i], ends[i + 1]
             # projection (h = k @ basis[i]); a vertex behind the camera: every pixel wrong
             behind = False
             for w in range(V):
