@@ -95,13 +95,13 @@ def _view_block(P: np.ndarray, base: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return out
 
 
-def _solid_arrays(base: np.ndarray, edges: tuple[np.ndarray, np.ndarray], faces_of: tuple | None) -> tuple:
+def _solid_arrays(base: np.ndarray, edges: tuple[np.ndarray, np.ndarray]) -> tuple:
     """(face normals F x 3, offsets F, first and second face of each edge E, orientation E,
     edge vertex indices i, j E) as the kernel takes them; computed once per solid."""
     key = base.tobytes() + edges[0].tobytes() + edges[1].tobytes()
     out = _SOLIDS.get(key)
     if out is None:
-        N, O, faces, orient = faces_of if faces_of is not None else _solid_faces(base, edges)
+        N, O, faces, orient = _solid_faces(base, edges)
         f8, i8 = np.float64, np.int64
         out = (np.ascontiguousarray(N, dtype=f8), np.ascontiguousarray(O, dtype=f8),
                np.ascontiguousarray(faces[:, 0], dtype=i8), np.ascontiguousarray(faces[:, 1], dtype=i8),
@@ -125,7 +125,7 @@ class _Views:
     ``_solid_arrays``)."""
 
     def __init__(self, Ps: list[np.ndarray], pixels: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
-                 edges: tuple[np.ndarray, np.ndarray], base: np.ndarray, faces_of: tuple | None = None) -> None:
+                 edges: tuple[np.ndarray, np.ndarray], base: np.ndarray) -> None:
         blocks = [_view_block(P, base) for P in Ps]
         self.basis = np.stack([b[0] for b in blocks])  # nv x 5 x 3V
         # analytic silhouette: an edge is on the outline when exactly one of its two faces
@@ -133,18 +133,17 @@ class _Views:
         self.centres = np.stack([b[1] for b in blocks])  # nv x 3
         self.nv, self.V = len(Ps), len(base)
         self.edges = edges
-        solid = _solid_arrays(base, edges, faces_of)
+        solid = _solid_arrays(base, edges)
         self.face_n, self.face_o, self.face1, self.face2, self.orient = solid[:5]
-        u = np.concatenate([p[0] for p in pixels])
-        v = np.concatenate([p[1] for p in pixels])
-        self.uv1 = np.stack([u, v, np.ones_like(u)]).astype(np.float32)  # 3 x N
+        u = np.concatenate([p[0] for p in pixels]).astype(np.float32)
+        v = np.concatenate([p[1] for p in pixels]).astype(np.float32)
+        self.uv1 = np.stack([u, v, np.ones_like(u)])  # 3 x N (the numpy reference's form)
         t = np.concatenate([p[2] for p in pixels]).astype(np.float32)
         self.sigma = 1.0 - 2.0 * t  # |clip(0.5 + d) - t| = clip(0.5 + sigma d) for t in {0, 1}
         self.n_px = len(u)
         self.ends = np.cumsum([0] + [len(p[0]) for p in pixels]).astype(np.int64)
         # the compiled kernel's inputs (costkernel.py)
-        self._kernel_args = (self.basis, self.centres) + solid + (self.uv1[0].copy(), self.uv1[1].copy(),
-                                                                  self.sigma, self.ends)
+        self._kernel_args = (self.basis, self.centres) + solid + (u, v, self.sigma, self.ends)
 
     @property
     def parts(self) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -554,41 +554,6 @@ def test_three_point_clusters_of_a_noisy_image_are_still_dropped(sim):
             [(d.class_id, round(d.x_m, 4), round(d.y_m, 4)) for d in b]
 
 
-def test_of_the_pieces_of_a_split_parked_car_the_best_matched_is_kept(sim):
-    """Normal seed 1 after 30 frames of the perception bench's drive: the car 1.8 m away at
-    the front and right cameras' seam gives three contact clusters; the one with the most
-    points refines to a pose 29 deg and 8 cm off, the two smaller ones to the right pose.
-    The kept box is now the piece whose silhouette matched best (mean refinement cost), not
-    the best supported (DetectorConfig.split_by_cost). Measured: 0 deg, 2.4 cm (before: 29 deg).
-    That was with the descent capped at 4 moves per step size; run to convergence (the
-    default since session 13) the largest piece also refines to 8 deg, so the rule is shown
-    with the capped search, and the default is checked as well."""
-    from icoil.perception.detector import DetectorConfig
-    from icoil.perception.refine import RefineConfig
-    from twin.scenarios import make_scenario
-
-    sim.reset(make_scenario("normal", 1))
-    for k in range(30):  # benchmarks/bench_perception.py command(k, seed=1): forward, steering sweep
-        sim.set_command(DriveCommand(throttle=0.35, steer=0.6 * math.sin(0.07 * k + 1)))
-        assert sim.step().outcome is None
-    fr = sim.render()
-    pose = pose_of(sim)
-    car = min((g for g in sim.objects(include_walls=False) if g.kind == "parked_car"),
-              key=lambda g: math.hypot(g.x_m - 0.75, g.y_m + 0.49))
-    images, rig = {n: f.rgb for n, f in fr.items()}, rig_of(fr)
-
-    def yaw_err(cfg):
-        ds = [d for d in ObstacleDetector(rig, cfg).detect(images, pose)
-              if d.class_id == "parked_car" and math.hypot(d.x_m - car.x_m, d.y_m - car.y_m) < 0.25]
-        d = min(ds, key=lambda d: math.hypot(d.x_m - car.x_m, d.y_m - car.y_m))
-        return math.degrees(abs(math.remainder(d.yaw_rad - car.yaw_rad, math.pi)))
-
-    capped = RefineConfig(max_moves=4, clean_round_levels=None)
-    assert yaw_err(DetectorConfig(split_by_cost=False, refine=capped)) > 20
-    assert yaw_err(DetectorConfig(refine=capped)) < 5
-    assert yaw_err(DetectorConfig()) < 5
-
-
 def _bench_frame(sim, level: str, seed: int, frames: int):
     """The twin after ``frames`` steps of benchmarks/bench_perception.py's drive (forward,
     steering sweep): its images, the rig, the ego pose and the ground truth."""
@@ -600,6 +565,33 @@ def _bench_frame(sim, level: str, seed: int, frames: int):
         assert sim.step().outcome is None
     fr = sim.render()
     return {n: f.rgb for n, f in fr.items()}, rig_of(fr), pose_of(sim), sim.objects(include_walls=False)
+
+
+def test_of_the_pieces_of_a_split_parked_car_the_best_matched_is_kept(sim):
+    """Normal seed 1 after 30 frames of the perception bench's drive: the car 1.8 m away at
+    the front and right cameras' seam gives three contact clusters; the one with the most
+    points refines to a pose 29 deg and 8 cm off, the two smaller ones to the right pose.
+    The kept box is now the piece whose silhouette matched best (mean refinement cost), not
+    the best supported (DetectorConfig.split_by_cost). Measured: 0 deg, 2.4 cm (before: 29 deg).
+    That was with the descent capped at 4 moves per step size; run to convergence (the
+    default since session 13) the largest piece also refines to 8 deg, so the rule is shown
+    with the capped search, and the default is checked as well."""
+    from icoil.perception.detector import DetectorConfig
+    from icoil.perception.refine import RefineConfig
+
+    images, rig, pose, truth = _bench_frame(sim, "normal", 1, 30)
+    car = min((g for g in truth if g.kind == "parked_car"), key=lambda g: math.hypot(g.x_m - 0.75, g.y_m + 0.49))
+
+    def yaw_err(cfg):
+        ds = [d for d in ObstacleDetector(rig, cfg).detect(images, pose)
+              if d.class_id == "parked_car" and math.hypot(d.x_m - car.x_m, d.y_m - car.y_m) < 0.25]
+        d = min(ds, key=lambda d: math.hypot(d.x_m - car.x_m, d.y_m - car.y_m))
+        return math.degrees(abs(math.remainder(d.yaw_rad - car.yaw_rad, math.pi)))
+
+    capped = RefineConfig(max_moves=4, clean_round_levels=None)
+    assert yaw_err(DetectorConfig(split_by_cost=False, refine=capped)) > 20
+    assert yaw_err(DetectorConfig(refine=capped)) < 5
+    assert yaw_err(DetectorConfig()) < 5
 
 
 def test_a_far_parked_cars_heading_is_found_when_the_descent_runs_to_convergence(sim):
@@ -640,6 +632,7 @@ def test_a_far_pedestrian_in_a_clean_image_is_placed_with_the_finer_steps(sim):
     from icoil.perception.refine import RefineConfig
 
     images, rig, pose, truth = _bench_frame(sim, "normal", 13, 17)
+
     def reach(g):  # from the ego footprint's centre (base_link x = 0.18 m)
         x, y = pose.to_local(np.array([[g.x_m, g.y_m]]))[0]
         return math.hypot(x - 0.18, y)
