@@ -91,10 +91,11 @@ class ICOILPolicy:
         self.hsa.reset()
 
     def counters(self) -> dict[str, int]:
-        return {**self.co.counters(), "shielded_il_frames": self.shielded}
+        return {**self.co.counters(), **self.il.counters(), "shielded_il_frames": self.shielded}
 
     def command_sent(self, stamp_ns: int, command, latency_ns: int) -> None:
         self.co.command_sent(stamp_ns, command, latency_ns)
+        self.il.command_sent(stamp_ns, command, latency_ns)  # (the gear of IL's state, whoever decided)
 
     def decide(self, frame: Frame) -> Decision:
         d_il = self.il.decide(frame)

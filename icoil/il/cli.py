@@ -28,7 +28,8 @@ def build_train_parser() -> argparse.ArgumentParser:
     d = TrainConfig()
     p = argparse.ArgumentParser(prog="icoil train", description="Train the IL network (cross-entropy, "
                                 "validation on held-out episodes, best/last checkpoints, curves, confusion).")
-    p.add_argument("dataset", help="dataset directory (card.json + shard_*.npz), e.g. from `icoil collect`")
+    p.add_argument("dataset", nargs="+", help="dataset directories (card.json + shard_*.npz) from `icoil collect`; "
+                   "several (the expert's and the DAgger rounds') are trained on as one")
     p.add_argument("--out", default="out/il", help="output directory (default: %(default)s)")
     p.add_argument("--epochs", type=int, default=d.epochs, help="default: %(default)s (the paper: 300)")
     p.add_argument("--batch-size", type=int, default=d.batch_size)
@@ -39,6 +40,14 @@ def build_train_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default=d.device, choices=("auto", "cpu", "cuda"))
     p.add_argument("--conv-channels", type=_triple, default=d.conv_channels, metavar="C1,C2,C3")
     p.add_argument("--fc-features", type=_triple, default=d.fc_features, metavar="F1,F2,F3")
+    p.add_argument("--inputs", default=d.inputs, choices=("bev+state", "bev"),
+                   help="bev+state: the BEV and the state vector (goal in the ego frame, speed, gear; beyond the "
+                        "paper); bev: the paper's image-only network (default %(default)s)")
+    p.add_argument("--lr-schedule", default=d.lr_schedule, choices=("cosine", "constant"))
+    p.add_argument("--class-weighting", default=d.class_weighting, choices=("inverse_sqrt", "none"))
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: every core)")
+    p.add_argument("--precision", default=d.precision, choices=("auto", "fp32", "bf16"),
+                   help="auto: bfloat16 autocast where the CPU has native bf16, else fp32 (default %(default)s)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
@@ -53,13 +62,15 @@ def train_main(argv: list[str] | None = None) -> int:
         config = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, learning_rate=args.lr,
                              weight_decay=args.weight_decay, val_fraction=args.val_fraction, seed=args.seed,
                              device=args.device, progress=not args.no_progress,
-                             conv_channels=args.conv_channels, fc_features=args.fc_features)
-        result = train(args.dataset, args.out, config)
+                             conv_channels=args.conv_channels, fc_features=args.fc_features, inputs=args.inputs,
+                             lr_schedule=args.lr_schedule, class_weighting=args.class_weighting,
+                             num_threads=args.threads, precision=args.precision)
+        result = train(args.dataset if len(args.dataset) > 1 else args.dataset[0], args.out, config)
     except (ILError, ValueError) as exc:
         print(f"icoil train: error: {exc}", file=sys.stderr)
         return 2
     print(f"best epoch {result.best_epoch}: validation accuracy {result.best_val_accuracy:.3f} "
-          f"({result.device}); checkpoints {result.best_path}, {result.last_path}")
+          f"({result.device}, {result.samples_per_s:.0f} samples/s); checkpoints {result.best_path}, {result.last_path}")
     return 0
 
 
@@ -91,6 +102,8 @@ def build_collect_parser() -> argparse.ArgumentParser:
     p.add_argument("--colour-jitter", type=float, default=d.colour_jitter, help="+- per RGB channel, 0..1 units")
     p.add_argument("--max-frames", type=int, default=d.max_frames, help="episode cap in 20 Hz frames")
     p.add_argument("--rng-seed", type=int, default=d.rng_seed, help="seed of the randomization and DAgger draws")
+    p.add_argument("--workers", type=int, default=d.workers,
+                   help="episodes run in this many processes (default %(default)s; the dataset is the same)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
@@ -118,7 +131,8 @@ def collect_main(argv: list[str] | None = None) -> int:
                                dagger_p=args.dagger, learner=args.learner, segment_frames=args.segment_frames,
                                noise_steer=args.noise_steer, stride_forward=args.stride_forward,
                                stride_reverse=args.stride_reverse, colour_jitter=args.colour_jitter,
-                               max_frames=args.max_frames, max_stop_run=args.max_stop_run, rng_seed=args.rng_seed, progress=not args.no_progress)
+                               max_frames=args.max_frames, max_stop_run=args.max_stop_run, rng_seed=args.rng_seed, workers=args.workers,
+                               progress=not args.no_progress)
         card = collect(args.out, config, command="icoil collect " + shlex.join(argv))
     except (ILError, ValueError, OSError) as exc:
         print(f"icoil collect: error: {exc}", file=sys.stderr)

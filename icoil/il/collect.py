@@ -73,6 +73,7 @@ class CollectConfig:
     max_stop_run: int = 0            # > 0: drop recorded stop samples beyond this many in a row
     il_size_px: int = 64
     rng_seed: int = 0                # randomization (colours, DAgger draws, noise), per episode
+    workers: int = 1                 # episodes run in this many processes (the dataset is the same)
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -85,7 +86,7 @@ class CollectConfig:
             raise ILError(f"starts must be among {STARTS}, got {self.starts}")
         if not 0.0 <= self.dagger_p <= 1.0:
             raise ILError(f"dagger probability must be in [0, 1], got {self.dagger_p}")
-        if min(self.segment_frames, self.stride_forward, self.stride_reverse, self.max_frames) < 1:
+        if min(self.segment_frames, self.stride_forward, self.stride_reverse, self.max_frames, self.workers) < 1:
             raise ILError("segment_frames, strides and max_frames must be >= 1")
 
 
@@ -166,19 +167,20 @@ def _boxes(sim):
 class _Episode:
     """One demonstration episode (internal): the sim, the expert, the driver schedule."""
 
-    def __init__(self, cfg: CollectConfig, level: str, seed: int, learner, writer: DatasetWriter):
+    def __init__(self, cfg: CollectConfig, level: str, seed: int, learner, table: ActionTable):
         from twin.scenarios import make_scenario
 
         from icoil.co.controller import COController, ParkingTask
         from icoil.co.geometry import LotBounds, Pose2D
 
-        self.cfg, self.level, self.seed, self.learner, self.writer = cfg, level, seed, learner, writer
+        self.cfg, self.level, self.seed, self.learner, self.table = cfg, level, seed, learner, table
         self.rng = np.random.default_rng([cfg.rng_seed, LEVELS.index(level), seed])
         self.twin_config = _jittered_config(self.rng, cfg.colour_jitter)
         self.start = cfg.starts[seed % len(cfg.starts)]
         self.scenario = make_scenario(level, seed, start=self.start, config=self.twin_config)
         lot = self.twin_config.lot
-        self.task = ParkingTask(goal=Pose2D(x=self.scenario.goal_pose[0], y=self.scenario.goal_pose[1], yaw=self.scenario.goal_pose[2]),
+        self.goal = tuple(float(v) for v in self.scenario.goal_pose[:3])
+        self.task = ParkingTask(goal=Pose2D(x=self.goal[0], y=self.goal[1], yaw=self.goal[2]),
                                 lot=LotBounds(x_min=lot.floor_x_min_m, x_max=lot.floor_x_max_m,
                                               y_min=lot.floor_y_min_m, y_max=lot.floor_y_max_m))
         self.expert = COController()
@@ -192,14 +194,19 @@ class _Episode:
             self.bev = BevTransformer(_rig(frames))
         return to_il_input(self.bev.transform({n: f.rgb for n, f in frames.items()}), self.cfg.il_size_px)
 
-    def run(self) -> EpisodeSummary:
+    def run(self) -> tuple[EpisodeSummary, list[dict[str, Any]]]:
+        """Drive the episode; returns its summary and its recorded samples (``DatasetWriter.add`` keywords)."""
         from twin.sim import TwinSim
         from twin.vehicle import DriveCommand
 
-        cfg, table = self.cfg, self.writer.action_table
-        samples = perturbed = frame = stop_run = 0
+        from icoil.il.state import GearMemory, il_state
+
+        cfg, table = self.cfg, self.table
+        samples: list[dict[str, Any]] = []
+        perturbed = frame = stop_run = 0
         status = None
         perturb, steer_off, thr_scale = False, 0.0, 1.0
+        gear = GearMemory(brake_threshold=table.brake_threshold)
         with TwinSim(self.twin_config) as sim:
             sim.reset(self.scenario)
             while frame < cfg.max_frames:
@@ -208,6 +215,7 @@ class _Episode:
                     steer_off = float(self.rng.uniform(-cfg.noise_steer, cfg.noise_steer))
                     thr_scale = float(self.rng.uniform(*cfg.noise_throttle))
                 s = sim.ego_state()
+                state = il_state(s.x_m, s.y_m, s.yaw_rad, s.speed_mps, *self.goal, gear.gear)
                 cmd, _ = self.expert.step(s.stamp_ns, (s.x_m, s.y_m, s.yaw_rad, s.speed_mps, None),
                                           _boxes(sim), self.task)
                 ex = self.expert
@@ -221,17 +229,17 @@ class _Episode:
                     label = intent_label(table, cmd.throttle, cmd.brake, cmd.steer, cmd.reverse, cmd.hand_brake)
                     stop_run = stop_run + 1 if label == table.STOP_INDEX else 0
                     if cfg.max_stop_run <= 0 or stop_run <= cfg.max_stop_run:
-                        self.writer.add(bev, action=label, direction=direction, seed=self.seed, level=self.level,
-                                        frame=frame)
-                        samples += 1
+                        samples.append(dict(bev=bev, action=label, direction=direction, seed=self.seed,
+                                            level=self.level, frame=frame, state=state))
                 drive = cmd
                 if perturb:
                     perturbed += 1
                     if self.learner is not None:
-                        drive = self.learner.predict(bev).command
+                        drive = self.learner.predict(bev, state if self.learner.state_dim else None).command
                     elif cmd.brake < table.brake_threshold and not cmd.hand_brake:
                         drive = dataclasses.replace(cmd, steer=float(np.clip(cmd.steer + steer_off, -1, 1)),
                                                     throttle=float(np.clip(cmd.throttle * thr_scale, 0, 1)))
+                gear.sent(float(drive.throttle), float(drive.brake), bool(drive.reverse), bool(drive.hand_brake))
                 sim.set_command(DriveCommand(throttle=float(drive.throttle), steer=float(drive.steer),
                                              brake=float(drive.brake), hand_brake=bool(drive.hand_brake),
                                              reverse=bool(drive.reverse)))
@@ -239,9 +247,41 @@ class _Episode:
                 frame += 1
                 if status.outcome is not None:
                     break
-        return EpisodeSummary(level=self.level, seed=self.seed, start=self.start,
-                              outcome=status.outcome if status is not None else None, frames=frame,
-                              samples=samples, perturbed_frames=perturbed)
+        summary = EpisodeSummary(level=self.level, seed=self.seed, start=self.start,
+                                 outcome=status.outcome if status is not None else None, frames=frame,
+                                 samples=len(samples), perturbed_frames=perturbed)
+        return summary, samples
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _load_learner(cfg: CollectConfig, table: ActionTable):
+    if cfg.learner is None:
+        return None
+    from icoil.il.infer import ILPolicy
+    from icoil.il.model import load_checkpoint
+
+    learner = ILPolicy(load_checkpoint(cfg.learner), num_threads=1)
+    if learner.action_table.to_dict() != table.to_dict():
+        raise ILError(f"learner {cfg.learner} uses another action table than the dataset")
+    if learner.spec.hwc != (cfg.il_size_px, cfg.il_size_px, 3):
+        raise ILError(f"learner {cfg.learner} takes {learner.spec.hwc}, the dataset records "
+                      f"{cfg.il_size_px}x{cfg.il_size_px}x3")
+    return learner
+
+
+def _worker_init(cfg: CollectConfig, table_dict: dict) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    table = ActionTable.from_dict(table_dict)
+    _WORKER.update(cfg=cfg, table=table, learner=_load_learner(cfg, table))
+
+
+def _worker_episode(level: str, seed: int):
+    w = _WORKER
+    return _Episode(w["cfg"], level, seed, w["learner"], w["table"]).run()
 
 
 def collect(out_dir: str | os.PathLike, config: CollectConfig | None = None,
@@ -251,31 +291,40 @@ def collect(out_dir: str | os.PathLike, config: CollectConfig | None = None,
 
     cfg = config or CollectConfig()
     table = action_table or ActionTable()
-    learner = None
-    if cfg.learner is not None:
-        from icoil.il.infer import ILPolicy
-        from icoil.il.model import load_checkpoint
-
-        learner = ILPolicy(load_checkpoint(cfg.learner))
-        if learner.action_table.to_dict() != table.to_dict():
-            raise ILError(f"learner {cfg.learner} uses another action table than the dataset")
-        if learner.spec.hwc != (cfg.il_size_px, cfg.il_size_px, 3):
-            raise ILError(f"learner {cfg.learner} takes {learner.spec.hwc}, the dataset records "
-                          f"{cfg.il_size_px}x{cfg.il_size_px}x3")
+    learner = _load_learner(cfg, table)  # (checked here also when workers load their own)
     episodes = [(lv, s) for s in range(cfg.seed_start, cfg.seed_stop) for lv in cfg.levels]
     meta: dict[str, Any] = {"command": command, "collect_config": _plain(dataclasses.asdict(cfg)),
                             "expert": "icoil.co.COController (ground-truth boxes)",
                             "labels": "intent_label: no brake + throttle > 0.01 -> the gear's moving class",
-                            "bev": "BevTransformer(CameraFrame K, T_base_cam) -> to_il_input"}
+                            "bev": "BevTransformer(CameraFrame K, T_base_cam) -> to_il_input",
+                            "state": "icoil.il.state.il_state: twin ego state, scenario goal, gear of the command driven"}
     summaries: list[EpisodeSummary] = []
     t0 = time.monotonic()
     with DatasetWriter(out_dir, action_table=table, bev_shape=(cfg.il_size_px, cfg.il_size_px, 3), meta=meta) as w:
-        bar = tqdm(episodes, desc="collect", unit="episode", disable=not cfg.progress)
-        for level, seed in bar:
-            summary = _Episode(cfg, level, seed, learner, w).run()
+        bar = tqdm(total=len(episodes), desc="collect", unit="episode", disable=not cfg.progress)
+
+        def done(summary: EpisodeSummary, samples: list[dict[str, Any]]) -> None:
+            for sample in samples:
+                w.add(**sample)
             summaries.append(summary)
+            bar.update(1)
             bar.set_postfix(samples=sum(e.samples for e in summaries), last=summary.outcome)
-            _LOG.debug("episode %s/%d: %s, %d samples", level, seed, summary.outcome, summary.samples)
+            _LOG.debug("episode %s/%d: %s, %d samples", summary.level, summary.seed, summary.outcome, summary.samples)
+
+        if cfg.workers <= 1:
+            for level, seed in episodes:
+                done(*_Episode(cfg, level, seed, learner, table).run())
+        else:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            # spawn: each worker starts its own PyBullet and torch (nothing shared from this process)
+            with ProcessPoolExecutor(cfg.workers, mp_context=multiprocessing.get_context("spawn"),
+                                     initializer=_worker_init, initargs=(cfg, table.to_dict())) as pool:
+                # written in episode order, whichever worker finishes first: the dataset is the same
+                for fut in [pool.submit(_worker_episode, lv, s) for lv, s in episodes]:
+                    done(*fut.result())
+        bar.close()
         outcomes: dict[str, int] = {}
         for e in summaries:
             outcomes[str(e.outcome)] = outcomes.get(str(e.outcome), 0) + 1
@@ -325,9 +374,10 @@ def trim_dataset(src: str | os.PathLike, dst: str | os.PathLike, max_stop_run: i
     keep = stop_run_mask(a.action, episode, a.frame, table.STOP_INDEX, max_stop_run)
     meta = {**a.card.get("meta", {}), "trimmed_from": str(src), "trim_command": command,
             "max_stop_run": max_stop_run, "samples_before_trim": len(a)}
-    with DatasetWriter(dst, action_table=table, bev_shape=tuple(a.card["bev_shape"]), meta=meta) as w:
+    with DatasetWriter(dst, action_table=table, bev_shape=tuple(a.card["bev_shape"]),
+                       state_features=a.state_features, meta=meta) as w:
         for i in np.flatnonzero(keep):
             w.add(a.bev[i], action=int(a.action[i]), direction=int(a.direction[i]), seed=int(a.seed[i]),
-                  level=int(a.level[i]), frame=int(a.frame[i]))
+                  level=int(a.level[i]), frame=int(a.frame[i]), state=a.state[i] if a.state.shape[1] else None)
     _LOG.info("trimmed %s: %d of %d samples kept", src, int(keep.sum()), len(a))
     return read_card(dst)

@@ -91,6 +91,9 @@ class ILPolicy:
         self.variant = variant
         self.action_table: ActionTable = checkpoint.action_table
         self.spec = checkpoint.config.input
+        #: K, the length of the state vector :meth:`predict` needs (0: image only, the paper's)
+        self.state_dim = checkpoint.config.state_dim
+        self.state_features = checkpoint.config.state_features
         self._hwc = tuple(self.spec.hwc)
         net: ILNet = copy.deepcopy(checkpoint.net).eval().cpu()
         for p in net.parameters():
@@ -98,7 +101,7 @@ class ILPolicy:
         self._ort = None
         if variant == "onnxruntime":
             try:
-                self._ort = build_ort_runner(net, self._hwc)
+                self._ort = build_ort_runner(net, self._hwc, self.state_dim)
             except OrtUnavailable as exc:
                 _LOG.warning("%s; running %s instead", exc, _ORT_FALLBACK)
                 variant = _ORT_FALLBACK
@@ -112,7 +115,9 @@ class ILPolicy:
 
     def _script(self, net: ILNet, variant: str):
         """Trace and freeze ``net``; on failure (TorchScript is deprecated) fall back to eager."""
-        example = self._to_tensor(np.zeros((1, *self.spec.hwc), dtype=np.uint8))
+        example = (self._to_tensor(np.zeros((1, *self.spec.hwc), dtype=np.uint8)),)
+        if self.state_dim:
+            example += (torch.zeros((1, self.state_dim), dtype=torch.float32),)
         try:
             with warnings.catch_warnings(), torch.no_grad():
                 warnings.simplefilter("ignore", DeprecationWarning)
@@ -120,7 +125,7 @@ class ILPolicy:
                 if "optimized" in variant:
                     fn = torch.jit.optimize_for_inference(fn)
                 for _ in range(3):  # the profiling executor specialises on the first calls
-                    fn(example)
+                    fn(*example)
             return fn
         except Exception as exc:  # noqa: BLE001 - any tracing failure leaves the eager network usable
             _LOG.warning("TorchScript unavailable (%s); running %s eagerly", exc, variant)
@@ -147,22 +152,36 @@ class ILPolicy:
                                     f"{'N x ' if batched else ''}{want[0]} x {want[1]} x {want[2]}")
         return bev if bev.flags.c_contiguous else np.ascontiguousarray(bev)
 
-    def logits(self, bevs: np.ndarray) -> np.ndarray:
-        """Float32 logits N x M for a uint8 batch N x H x W x C."""
-        bevs = self._check(bevs, batched=True)
-        if self._ort is not None:
-            return self._ort(bevs)
-        with self._grad_ctx():
-            return self._fn(self._to_tensor(bevs)).numpy().copy()
+    def _check_state(self, state, n: int) -> np.ndarray | None:
+        if not self.state_dim:
+            if state is not None and np.size(state):
+                raise InvalidInputError("this IL model takes the image only; got a state vector")
+            return None
+        if state is None:
+            raise InvalidInputError(f"this IL model needs the state {self.state_features}")
+        s = np.ascontiguousarray(state, dtype=np.float32).reshape(n, -1) if np.size(state) == n * self.state_dim else None
+        if s is None or not np.all(np.isfinite(s)):
+            raise InvalidInputError(f"state must be {n} x {self.state_dim} finite values ({', '.join(self.state_features)}), "
+                                    f"got {np.shape(state)}")
+        return s
 
-    def predict(self, bev: np.ndarray) -> ILPrediction:
-        """Classify one uint8 BEV image H x W x C (RGB, ego-centred)."""
-        bev = self._check(bev, batched=False)
+    def _run(self, bevs: np.ndarray, states: np.ndarray | None) -> np.ndarray:
         if self._ort is not None:
-            logits = self._ort(bev[None])[0]
-        else:
-            with self._grad_ctx():
-                logits = self._fn(self._to_tensor(bev[None])).numpy()[0]
+            return self._ort(bevs, states)
+        args = (self._to_tensor(bevs),) + (() if states is None else (torch.from_numpy(states),))
+        with self._grad_ctx():
+            return self._fn(*args).numpy().copy()
+
+    def logits(self, bevs: np.ndarray, states: np.ndarray | None = None) -> np.ndarray:
+        """Float32 logits N x M for a uint8 batch N x H x W x C (and its states N x K, if the model takes them)."""
+        bevs = self._check(bevs, batched=True)
+        return self._run(bevs, self._check_state(states, bevs.shape[0]))
+
+    def predict(self, bev: np.ndarray, state: np.ndarray | None = None) -> ILPrediction:
+        """Classify one uint8 BEV image H x W x C (RGB, ego-centred), with its state vector
+        (:mod:`icoil.il.state`) if the model takes one."""
+        bev = self._check(bev, batched=False)
+        logits = self._run(bev[None], self._check_state(state, 1))[0]
         probs = softmax64(logits)
         index = int(np.argmax(probs))
         return ILPrediction(action_index=index, command=self.action_table.decode(index), probabilities=probs)

@@ -9,6 +9,12 @@ Input: a batch of BEV images as float tensors N x C x H x W holding raw pixel va
 ``(x / 255 - mean) / std`` happens inside the network (buffers), so a checkpoint carries it and
 every inference path applies the same one.
 
+Beyond the paper, optionally (``ILNetConfig.state_features`` non-empty): a state vector
+N x K (:mod:`icoil.il.state`: the goal in the ego frame, the speed, the gear), normalised by
+buffers as the image is, through one fully connected layer of ``state_width`` and a ReLU, and
+concatenated with the flattened image features before the state-action network. With no state
+features the network is exactly the paper's.
+
 Checkpoint (``torch.save`` of a plain dict, loaded with ``weights_only=True``)::
 
     {"format": "icoil-il-checkpoint", "format_version": 1,
@@ -47,7 +53,8 @@ __all__ = [
 _LOG = logging.getLogger(__name__)
 
 CHECKPOINT_FORMAT = "icoil-il-checkpoint"
-CHECKPOINT_FORMAT_VERSION = 1
+CHECKPOINT_FORMAT_VERSION = 2
+READABLE_CHECKPOINT_VERSIONS = (1, 2)  # version 1: the paper's image-only network
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -93,10 +100,24 @@ class ILNetConfig:
     conv_kernel: int = 3
     fc_features: tuple[int, int, int] = (128, 64, 32)
     num_classes: int = 11
+    # the state vector beside the image (empty: the paper's image-only network); its
+    # normalisation (x - mean) / std, one value per feature, measured on the training split
+    state_features: tuple[str, ...] = ()
+    state_mean: tuple[float, ...] = ()
+    state_std: tuple[float, ...] = ()
+    state_width: int = 32
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "conv_channels", tuple(int(c) for c in self.conv_channels))
         object.__setattr__(self, "fc_features", tuple(int(c) for c in self.fc_features))
+        object.__setattr__(self, "state_features", tuple(str(c) for c in self.state_features))
+        k = len(self.state_features)
+        object.__setattr__(self, "state_mean", tuple(float(c) for c in self.state_mean) or (0.0,) * k)
+        object.__setattr__(self, "state_std", tuple(float(c) for c in self.state_std) or (1.0,) * k)
+        if len(self.state_mean) != k or len(self.state_std) != k or any(not v > 0 for v in self.state_std):
+            raise ValueError("state_mean and state_std need one value per state feature (std > 0)")
+        if k and self.state_width < 1:
+            raise ValueError(f"state_width must be positive, got {self.state_width}")
         if len(self.conv_channels) != 3 or len(self.fc_features) != 3:
             raise ValueError("the paper's network has 3 conv layers and 4 fully connected layers")
         if self.conv_kernel < 1 or self.conv_kernel % 2 == 0:
@@ -109,6 +130,11 @@ class ILNetConfig:
         d = dataclasses.asdict(self)
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
 
+    @property
+    def state_dim(self) -> int:
+        """K, the length of the state vector (0: image only)."""
+        return len(self.state_features)
+
     @classmethod
     def from_dict(cls, data: dict) -> "ILNetConfig":
         """Inverse of :meth:`to_dict`; ``TypeError``/``ValueError`` on bad fields."""
@@ -118,7 +144,7 @@ class ILNetConfig:
 
 
 class ILNet(nn.Module):
-    """3 x (conv, ReLU, max-pool) + 4 fully connected layers; ``forward`` returns logits."""
+    """3 x (conv, ReLU, max-pool) [+ the state branch] + 4 fully connected layers; ``forward`` returns logits."""
 
     def __init__(self, config: ILNetConfig) -> None:
         super().__init__()
@@ -133,9 +159,11 @@ class ILNet(nn.Module):
             nn.Conv2d(c2, c3, k, padding=pad), nn.ReLU(), nn.MaxPool2d(2),
         )
         flat = c3 * (spec.height_px // 8) * (spec.width_px // 8)
+        k = config.state_dim
+        self.state_net = nn.Sequential(nn.Linear(k, config.state_width), nn.ReLU()) if k else None
         f1, f2, f3 = config.fc_features
         self.head = nn.Sequential(
-            nn.Linear(flat, f1), nn.ReLU(),
+            nn.Linear(flat + (config.state_width if k else 0), f1), nn.ReLU(),
             nn.Linear(f1, f2), nn.ReLU(),
             nn.Linear(f2, f3), nn.ReLU(),
             nn.Linear(f3, config.num_classes),
@@ -144,15 +172,26 @@ class ILNet(nn.Module):
         mean = torch.tensor(spec.mean, dtype=torch.float32).view(1, -1, 1, 1)
         self.register_buffer("input_scale", 1.0 / (255.0 * std))
         self.register_buffer("input_shift", -mean / std)
+        if k:
+            s_std = torch.tensor(config.state_std, dtype=torch.float32).view(1, -1)
+            s_mean = torch.tensor(config.state_mean, dtype=torch.float32).view(1, -1)
+            self.register_buffer("state_scale", 1.0 / s_std)
+            self.register_buffer("state_shift", -s_mean / s_std)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Logits N x M for raw-pixel float images N x C x H x W (values 0..255)."""
+    def forward(self, x: torch.Tensor, state: torch.Tensor | None = None) -> torch.Tensor:
+        """Logits N x M for raw-pixel float images N x C x H x W (values 0..255) and, when the
+        network has state features, their state vectors N x K (float32)."""
         x = x * self.input_scale + self.input_shift
-        return self.head(torch.flatten(self.features(x), 1))
+        z = torch.flatten(self.features(x), 1)
+        if self.state_net is not None:
+            if state is None:
+                raise ValueError(f"this network needs the state {self.config.state_features}")
+            z = torch.cat((z, self.state_net(state * self.state_scale + self.state_shift)), dim=1)
+        return self.head(z)
 
-    def probabilities(self, x: torch.Tensor) -> torch.Tensor:
+    def probabilities(self, x: torch.Tensor, state: torch.Tensor | None = None) -> torch.Tensor:
         """Softmax of the logits: N x M action probabilities."""
-        return torch.softmax(self.forward(x), dim=1)
+        return torch.softmax(self.forward(x, state), dim=1)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -227,9 +266,9 @@ def load_checkpoint(path: str | os.PathLike | None = None) -> Checkpoint:
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise IncompatibleModelError(f"{path} is not an {CHECKPOINT_FORMAT} file")
     version = payload.get("format_version")
-    if version != CHECKPOINT_FORMAT_VERSION:
+    if version not in READABLE_CHECKPOINT_VERSIONS:
         raise IncompatibleModelError(
-            f"{path} has checkpoint format version {version!r}; this code reads version {CHECKPOINT_FORMAT_VERSION}"
+            f"{path} has checkpoint format version {version!r}; this code reads versions {READABLE_CHECKPOINT_VERSIONS}"
         )
     try:
         config = ILNetConfig.from_dict(payload["net_config"])
@@ -243,6 +282,6 @@ def load_checkpoint(path: str | os.PathLike | None = None) -> Checkpoint:
             f"{path}: network has {config.num_classes} outputs, action table {table.num_classes} classes"
         )
     net.eval()
-    _LOG.info("loaded IL model %s (%dx%d input, %d classes)", path, config.input.height_px,
-              config.input.width_px, config.num_classes)
+    _LOG.info("loaded IL model %s (%dx%d input, %d state features, %d classes)", path, config.input.height_px,
+              config.input.width_px, config.state_dim, config.num_classes)
     return Checkpoint(net=net, config=config, action_table=table, metadata=dict(payload.get("metadata", {})), path=path)

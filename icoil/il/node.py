@@ -10,6 +10,11 @@ command. The full probability vector goes out on ``<ns>/il/probabilities``
 source time in the attachment is the frame's stamp, as for every controller output), which
 HSA consumes.
 
+A model with state features (:mod:`icoil.il.state`, beyond the paper) is also given the goal
+in the ego frame (from the frame's odometry and parking task), the odometry's speed and the
+gear of the last moving command sent (:meth:`ILControllerPolicy.command_sent`, which the
+controller node and ``icoil resim`` call for every command that goes out, whoever decided it).
+
 The model is loaded in the constructor, before any session opens: a missing or incompatible
 checkpoint raises :class:`~icoil.il.errors.ModelNotFoundError` /
 :class:`~icoil.il.errors.IncompatibleModelError` at start-up. ``attach(node, namespace)``
@@ -32,6 +37,7 @@ from icoil.controller_node import Decision, Frame
 from icoil.hsa import entropy
 from icoil.il.infer import DEFAULT_VARIANT, ILPolicy
 from icoil.il.model import load_checkpoint
+from icoil.il.state import GearMemory, il_state
 
 __all__ = ["ILControllerPolicy", "MODE_IL", "MODE_STOP", "probabilities_msg", "bev_from_msg"]
 
@@ -85,8 +91,10 @@ class ILControllerPolicy:
                                          f"{self.il.spec.hwc}")
         self._pub = None
         self._pub_node = None
+        self.gear = GearMemory(brake_threshold=self.il.action_table.brake_threshold)
         self.no_bev = 0
         self.bad_bev = 0
+        self.bad_state = 0
         self.infer_times: list[float] = []
         self.last_probabilities: np.ndarray | None = None
 
@@ -102,14 +110,37 @@ class ILControllerPolicy:
 
     def reset(self) -> None:
         self.last_probabilities = None
+        self.gear.reset()
 
-    def decide_image(self, bev_rgb: np.ndarray, stamp_ns: int = 0) -> Decision:
-        """Decide on a BEV image (H x W x 3 uint8 RGB, any size: resized to the model's input)."""
+    def counters(self) -> dict[str, int]:
+        """Frames braked for want of input (reported on /diagnostics by the controller node)."""
+        return {"il_no_bev_frames": self.no_bev, "il_bad_bev_frames": self.bad_bev,
+                "il_bad_state_frames": self.bad_state}
+
+    def command_sent(self, stamp_ns: int, command, latency_ns: int = 0) -> None:
+        """A command went out for frame ``stamp_ns`` (the node's or resim's call): its gear is the state's."""
+        self.gear.sent(float(command.throttle), float(command.brake), bool(command.reverse),
+                       bool(command.hand_brake))
+
+    def state_of(self, frame: Frame) -> np.ndarray | None:
+        """The model's state vector for ``frame`` (None for an image-only model); ValueError when
+        the frame has no task or a non-finite pose."""
+        if not self.il.state_dim:
+            return None
+        if frame.task is None:
+            raise ValueError("no parking task: the IL state needs the goal")
+        x, y, yaw, v = (float(c) for c in frame.ego[:4])
+        g = frame.task.goal
+        return il_state(x, y, yaw, v, float(g.x), float(g.y), float(g.yaw), self.gear.gear)
+
+    def decide_image(self, bev_rgb: np.ndarray, stamp_ns: int = 0, state: np.ndarray | None = None) -> Decision:
+        """Decide on a BEV image (H x W x 3 uint8 RGB, any size: resized to the model's input) and,
+        for a model with state features, the frame's state vector (:meth:`state_of`)."""
         from icoil.perception.bev import to_il_input
 
         t0 = time.perf_counter()
         x = bev_rgb if bev_rgb.shape[:2] == (self.size_px, self.size_px) else to_il_input(bev_rgb, self.size_px)
-        pred = self.il.predict(np.ascontiguousarray(x, dtype=np.uint8))
+        pred = self.il.predict(np.ascontiguousarray(x, dtype=np.uint8), state)
         elapsed = time.perf_counter() - t0
         self.infer_times.append(elapsed)
         del self.infer_times[:-1000]
@@ -137,4 +168,10 @@ class ILControllerPolicy:
             self.bad_bev += 1
             log.warning("bad BEV image (%d so far): %s", self.bad_bev, exc)
             return Decision(command=BRAKE, mode=MODE_STOP, detail=f"bad BEV: {exc}")
-        return self.decide_image(img, frame.stamp_ns)
+        try:
+            state = self.state_of(frame)
+        except ValueError as exc:
+            self.bad_state += 1
+            log.warning("no IL state (%d so far): %s", self.bad_state, exc)
+            return Decision(command=BRAKE, mode=MODE_STOP, detail=f"bad IL state: {exc}")
+        return self.decide_image(img, frame.stamp_ns, state)

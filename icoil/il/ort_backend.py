@@ -46,20 +46,32 @@ class _Uint8NHWC(torch.nn.Module):
         return self.net(bev.permute(0, 3, 1, 2).to(torch.float32))
 
 
-class OrtRunner:
-    """A callable: uint8 C-contiguous N x H x W x C numpy array -> float32 logits N x M (numpy)."""
+class _Uint8NHWCState(_Uint8NHWC):
+    """The same with the state vector N x K (float32) as a second input."""
 
-    def __init__(self, session, input_name: str, output_name: str) -> None:
+    def forward(self, bev: torch.Tensor, state: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        return self.net(bev.permute(0, 3, 1, 2).to(torch.float32), state)
+
+
+class OrtRunner:
+    """A callable: uint8 C-contiguous N x H x W x C numpy array [, float32 N x K state] ->
+    float32 logits N x M (numpy)."""
+
+    def __init__(self, session, input_name: str, output_name: str, state_name: str | None = None) -> None:
         self._session = session
         self._input = input_name
+        self._state = state_name
         self._outputs = [output_name]
 
-    def __call__(self, bev_nhwc: np.ndarray) -> np.ndarray:
-        return self._session.run(self._outputs, {self._input: bev_nhwc})[0]
+    def __call__(self, bev_nhwc: np.ndarray, state: np.ndarray | None = None) -> np.ndarray:
+        if self._state is None:
+            return self._session.run(self._outputs, {self._input: bev_nhwc})[0]
+        return self._session.run(self._outputs, {self._input: bev_nhwc, self._state: state})[0]
 
 
-def build_ort_runner(net: torch.nn.Module, hwc: tuple[int, int, int]) -> OrtRunner:
-    """Export ``net`` (eval mode, on the CPU) for uint8 input of shape (N, *hwc) and open a session.
+def build_ort_runner(net: torch.nn.Module, hwc: tuple[int, int, int], state_dim: int = 0) -> OrtRunner:
+    """Export ``net`` (eval mode, on the CPU) for uint8 input of shape (N, *hwc) (and, with
+    ``state_dim`` > 0, a float32 state N x state_dim) and open a session.
 
     The batch dimension is dynamic. Raises :class:`OrtUnavailable` when onnxruntime or onnx is
     not installed or the export fails.
@@ -69,13 +81,19 @@ def build_ort_runner(net: torch.nn.Module, hwc: tuple[int, int, int]) -> OrtRunn
     except ImportError as exc:
         raise OrtUnavailable(f"onnxruntime is not installed ({exc})") from exc
     buf = io.BytesIO()
-    example = torch.zeros((1, *hwc), dtype=torch.uint8)
+    example: tuple = (torch.zeros((1, *hwc), dtype=torch.uint8),)
+    names, axes = ["bev"], {"bev": {0: "n"}, "logits": {0: "n"}}
+    wrapper = _Uint8NHWC(net.eval())
+    if state_dim:
+        example += (torch.zeros((1, state_dim), dtype=torch.float32),)
+        names.append("state")
+        axes["state"] = {0: "n"}
+        wrapper = _Uint8NHWCState(net.eval())
     try:
         with warnings.catch_warnings(), torch.no_grad():
             warnings.simplefilter("ignore")
-            torch.onnx.export(_Uint8NHWC(net.eval()), (example,), buf, dynamo=False, opset_version=_OPSET,
-                              input_names=["bev"], output_names=["logits"],
-                              dynamic_axes={"bev": {0: "n"}, "logits": {0: "n"}})
+            torch.onnx.export(wrapper, example, buf, dynamo=False, opset_version=_OPSET,
+                              input_names=names, output_names=["logits"], dynamic_axes=axes)
     except Exception as exc:  # noqa: BLE001 - missing `onnx`, or an operator the exporter refuses
         raise OrtUnavailable(f"ONNX export failed ({type(exc).__name__}: {exc})") from exc
     opts = ort.SessionOptions()
@@ -89,4 +107,4 @@ def build_ort_runner(net: torch.nn.Module, hwc: tuple[int, int, int]) -> OrtRunn
     except Exception as exc:  # noqa: BLE001 - an ORT build that cannot load the graph
         raise OrtUnavailable(f"ONNX Runtime cannot load the network ({exc})") from exc
     _LOG.debug("ONNX Runtime %s session ready (opset %d, input %s)", ort.__version__, _OPSET, hwc)
-    return OrtRunner(session, "bev", "logits")
+    return OrtRunner(session, "bev", "logits", "state" if state_dim else None)

@@ -10,8 +10,16 @@
 
 The validation split holds out whole episodes ((level, seed) pairs) so that neighbouring,
 near-identical frames never sit on both sides; with a single episode it falls back to a split
-by sample. The input normalisation (per-channel mean and std) is measured on the training split
-and saved in the checkpoint.
+by sample. The input normalisation (per-channel mean and std, and the state features' mean and
+std) is measured on the training split and saved in the checkpoint.
+
+``inputs="bev+state"`` (the default, when the dataset has state) gives the network the state
+vector of :mod:`icoil.il.state` beside the image; ``inputs="bev"`` trains the paper's image-only
+network. The whole training split sits in memory as one uint8 tensor; batches are gathered from
+it with one index each, and torch uses every core (``num_threads``). The learning rate follows
+a cosine from ``learning_rate`` to 0 over the epochs (``lr_schedule="constant"``: the paper's
+fixed rate). ``class_weighting="inverse_sqrt"`` weighs each class's loss by 1/sqrt of its share
+(rare classes, the turns and stops at cusps, count more; "none": plain cross-entropy).
 """
 
 from __future__ import annotations
@@ -31,9 +39,13 @@ from torch import nn
 from torch.utils.data import DataLoader
 from tqdm.auto import tqdm
 
-from icoil.il.dataset import BevDataset, DemoArrays, load_dataset
+from icoil.il.dataset import BevDataset, DemoArrays, load_datasets
 from icoil.il.errors import DatasetError
 from icoil.il.model import ILNet, ILNetConfig, InputSpec, load_checkpoint, save_checkpoint
+
+INPUTS = ("bev+state", "bev")
+LR_SCHEDULES = ("cosine", "constant")
+CLASS_WEIGHTINGS = ("inverse_sqrt", "none")
 from icoil.il.plots import confusion_matrix, plot_confusion, plot_curves
 
 __all__ = ["TrainConfig", "TrainResult", "train", "split_episodes", "measure_normalisation"]
@@ -56,12 +68,27 @@ class TrainConfig:
     conv_channels: tuple[int, int, int] = (16, 32, 32)
     conv_kernel: int = 3
     fc_features: tuple[int, int, int] = (128, 64, 32)
+    inputs: str = "bev+state"        # "bev": the paper's image-only network
+    lr_schedule: str = "cosine"
+    class_weighting: str = "inverse_sqrt"
+    num_threads: int | None = None   # torch threads (None: every core)
+    # "auto": bfloat16 autocast where the CPU has native bf16 (oneDNN; float32 weights and
+    # optimizer), else float32; "fp32": float32 throughout
+    precision: str = "auto"
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1 or not self.learning_rate > 0:
             raise ValueError("epochs, batch_size and learning_rate must be positive")
         if not 0.0 < self.val_fraction < 1.0:
             raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
+        if self.inputs not in INPUTS:
+            raise ValueError(f"inputs must be one of {INPUTS}, got {self.inputs!r}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
+        if self.precision not in ("auto", "fp32", "bf16"):
+            raise ValueError(f"precision must be auto, fp32 or bf16, got {self.precision!r}")
+        if self.class_weighting not in CLASS_WEIGHTINGS:
+            raise ValueError(f"class_weighting must be one of {CLASS_WEIGHTINGS}, got {self.class_weighting!r}")
 
     def replace(self, **changes) -> "TrainConfig":
         """A copy with some fields changed."""
@@ -79,6 +106,7 @@ class TrainResult:
     history: dict[str, list[float]]
     confusion: np.ndarray
     device: str
+    samples_per_s: float  # training throughput (samples through forward + backward per second)
 
 
 def split_episodes(arrays: DemoArrays, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -108,6 +136,40 @@ def measure_normalisation(bev: np.ndarray) -> tuple[tuple[float, ...], tuple[flo
     return tuple(float(v) for v in mean), tuple(float(v) for v in std)
 
 
+def measure_state_normalisation(state: np.ndarray) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Per-feature mean and std of states N x K (std >= 1e-3)."""
+    if state.shape[1] == 0:
+        return (), ()
+    x = state.astype(np.float64)
+    return tuple(float(v) for v in x.mean(axis=0)), tuple(float(v) for v in np.maximum(x.std(axis=0), 1e-3))
+
+
+def class_weights(labels: np.ndarray, num_classes: int, kind: str) -> torch.Tensor | None:
+    """Loss weight per class: 1/sqrt(share) normalised to a sample-weighted mean of 1 ("inverse_sqrt"),
+    or None ("none"). A class absent from the training split gets the largest present weight."""
+    if kind == "none":
+        return None
+    counts = np.bincount(labels.astype(np.int64), minlength=num_classes).astype(np.float64)
+    w = np.zeros(num_classes)
+    present = counts > 0
+    w[present] = 1.0 / np.sqrt(counts[present] / counts.sum())
+    w[~present] = w[present].max() if present.any() else 1.0
+    w /= float((w * counts).sum() / max(counts.sum(), 1.0))
+    return torch.tensor(w, dtype=torch.float32)
+
+
+def _use_bf16(precision: str, device: torch.device) -> bool:
+    if precision == "fp32":
+        return False
+    if device.type == "cuda":
+        return precision == "bf16"
+    try:
+        native = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        native = False
+    return precision == "bf16" or native
+
+
 def _device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -118,9 +180,9 @@ def _evaluate(net: ILNet, loader: DataLoader, device: torch.device) -> tuple[flo
     net.eval()
     total, loss_sum, truth, pred = 0, 0.0, [], []
     with torch.no_grad():
-        for x, y in loader:
+        for x, st, y in loader:
             x, y = x.to(device), y.to(device)
-            logits = net(x)
+            logits = net(x, st.to(device) if st.shape[1] else None)
             loss_sum += float(nn.functional.cross_entropy(logits, y, reduction="sum"))
             total += int(y.numel())
             truth.append(y.cpu().numpy())
@@ -129,60 +191,93 @@ def _evaluate(net: ILNet, loader: DataLoader, device: torch.device) -> tuple[flo
     return loss_sum / max(total, 1), float(np.mean(t == p)) if total else 0.0, t, p
 
 
-def train(dataset_dir: str | os.PathLike, out_dir: str | os.PathLike, config: TrainConfig | None = None) -> TrainResult:
-    """Train on the dataset at ``dataset_dir``, writing checkpoints and figures to ``out_dir``."""
+def train(dataset_dir, out_dir: str | os.PathLike, config: TrainConfig | None = None) -> TrainResult:
+    """Train on the dataset at ``dataset_dir`` (or the union of a list of them: the expert's and
+    the DAgger rounds'), writing checkpoints and figures to ``out_dir``."""
     config = config or TrainConfig()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    arrays = load_dataset(dataset_dir)
+    if config.num_threads is not None or config.device != "cuda":
+        torch.set_num_threads(config.num_threads or max(1, os.cpu_count() or 1))
+    arrays = load_datasets(dataset_dir)
     table = arrays.action_table
+    features = arrays.state_features if config.inputs == "bev+state" else ()
+    if config.inputs == "bev+state" and not features:
+        raise DatasetError(f"{dataset_dir} holds no state (a version-1 dataset): train with inputs='bev'")
+    if not features:
+        arrays = dataclasses.replace(arrays, state=np.zeros((len(arrays), 0), np.float32))
     train_idx, val_idx = split_episodes(arrays, config.val_fraction, config.seed)
     mean, std = measure_normalisation(arrays.bev[train_idx])
+    s_mean, s_std = measure_state_normalisation(arrays.state[train_idx])
     h, w, c = arrays.card["bev_shape"]
     net_config = ILNetConfig(input=InputSpec(height_px=h, width_px=w, channels=c, mean=mean, std=std),
                              conv_channels=config.conv_channels, conv_kernel=config.conv_kernel,
-                             fc_features=config.fc_features, num_classes=table.num_classes)
+                             fc_features=config.fc_features, num_classes=table.num_classes,
+                             state_features=features, state_mean=s_mean, state_std=s_std)
     torch.manual_seed(config.seed)
     device = _device(config.device)
-    net = ILNet(net_config).to(device)
+    # channels-last memory: the max-pools and convolutions run 1.5x faster on the CPU than in
+    # NCHW, and the uint8 H x W x C images already are channels-last
+    net = ILNet(net_config).to(device, memory_format=torch.channels_last)
+    bf16 = _use_bf16(config.precision, device)
     gen = torch.Generator().manual_seed(config.seed)
     train_loader = DataLoader(BevDataset(arrays, train_idx), batch_size=config.batch_size, shuffle=True,
                               generator=gen, collate_fn=_identity)
     val_loader = DataLoader(BevDataset(arrays, val_idx), batch_size=max(config.batch_size, 256),
                             collate_fn=_identity)
+    weights = class_weights(arrays.action[train_idx], table.num_classes, config.class_weighting)
+    weights = weights.to(device) if weights is not None else None
     opt = torch.optim.Adam(net.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
+    steps = config.epochs * len(train_loader)
+    sched = (torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, steps))
+             if config.lr_schedule == "cosine" else None)
     history: dict[str, list[float]] = {k: [] for k in ("train_loss", "train_accuracy", "val_loss", "val_accuracy")}
-    meta = {"train_config": _plain(dataclasses.asdict(config)), "dataset": str(dataset_dir),
-            "num_train": int(train_idx.size), "num_val": int(val_idx.size), "torch": str(torch.__version__)}
+    meta = {"train_config": _plain(dataclasses.asdict(config)),
+            "dataset": [str(d) for d in dataset_dir] if isinstance(dataset_dir, (list, tuple)) else str(dataset_dir),
+            "dataset_card": _card_summary(arrays.card),
+            "num_train": int(train_idx.size), "num_val": int(val_idx.size), "torch": str(torch.__version__),
+            "autocast_bf16": bf16,
+            "class_weights": None if weights is None else [round(float(v), 4) for v in weights.cpu()]}
     best_key, best_epoch, best_acc = (-math.inf, -math.inf), 0, 0.0
     best_path, last_path = out / "best.pt", out / "last.pt"
-    _LOG.info("training on %s: %d train / %d val samples, %d classes, device %s", dataset_dir,
-              train_idx.size, val_idx.size, table.num_classes, device)
+    _LOG.info("training on %s: %d train / %d val samples, %d classes, inputs %s, device %s, %d threads, %s",
+              dataset_dir, train_idx.size, val_idx.size, table.num_classes, config.inputs, device,
+              torch.get_num_threads(), "bf16 autocast" if bf16 else "fp32")
     t0 = time.monotonic()
+    train_s, seen_total = 0.0, 0
     bar = tqdm(range(1, config.epochs + 1), desc="train", unit="epoch", disable=not config.progress)
     for epoch in bar:
         net.train()
         seen, loss_sum, correct = 0, 0.0, 0
-        for x, y in train_loader:
-            x, y = x.to(device), y.to(device)
-            logits = net(x)
-            loss = nn.functional.cross_entropy(logits, y)
+        t_epoch = time.perf_counter()
+        for x, st, y in train_loader:
+            x, y = x.to(device, memory_format=torch.channels_last), y.to(device)
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+                logits = net(x, st.to(device) if features else None)
+            loss = nn.functional.cross_entropy(logits.float(), y, weight=weights)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
+            if sched is not None:
+                sched.step()
             seen += int(y.numel())
             loss_sum += float(loss.detach()) * int(y.numel())
             correct += int((logits.argmax(dim=1) == y).sum())
+        train_s += time.perf_counter() - t_epoch
+        seen_total += seen
         val_loss, val_acc, _, _ = _evaluate(net, val_loader, device)
         history["train_loss"].append(loss_sum / seen)
         history["train_accuracy"].append(correct / seen)
         history["val_loss"].append(val_loss)
         history["val_accuracy"].append(val_acc)
-        bar.set_postfix(loss=f"{loss_sum / seen:.3f}", val_acc=f"{val_acc:.3f}")
+        bar.set_postfix(loss=f"{loss_sum / seen:.3f}", val_acc=f"{val_acc:.3f}",
+                        rate=f"{seen_total / max(train_s, 1e-9):.0f}/s")
         if (val_acc, -val_loss) > best_key:
             best_key, best_epoch, best_acc = (val_acc, -val_loss), epoch, val_acc
             save_checkpoint(best_path, _on_cpu(net, net_config), table,
                             {**meta, "epoch": epoch, "val_accuracy": val_acc, "val_loss": val_loss})
+    rate = seen_total / max(train_s, 1e-9)
+    meta["train_samples_per_s"] = round(rate, 1)
     save_checkpoint(last_path, _on_cpu(net, net_config), table,
                     {**meta, "epoch": config.epochs, "val_accuracy": history["val_accuracy"][-1],
                      "val_loss": history["val_loss"][-1]})
@@ -200,7 +295,16 @@ def train(dataset_dir: str | os.PathLike, out_dir: str | os.PathLike, config: Tr
     _LOG.info("trained %d epochs in %.1f s; best epoch %d, val accuracy %.3f", config.epochs,
               time.monotonic() - t0, best_epoch, best_acc)
     return TrainResult(best_path=best_path, last_path=last_path, best_epoch=best_epoch,
-                       best_val_accuracy=best_acc, history=history, confusion=confusion, device=str(device))
+                       best_val_accuracy=best_acc, history=history, confusion=confusion, device=str(device),
+                       samples_per_s=rate)
+
+
+def _card_summary(card: dict) -> dict:
+    """The dataset card without its per-episode detail (kept small inside every checkpoint)."""
+    meta = dict(card.get("meta", {}))
+    meta.pop("episodes_detail", None)
+    return {**{k: v for k, v in card.items() if k not in ("meta", "shards", "seeds")},
+            "seeds": [min(card["seeds"]), max(card["seeds"])] if card.get("seeds") else [], "meta": meta}
 
 
 def _identity(batch):

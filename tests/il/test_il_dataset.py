@@ -18,16 +18,20 @@ from icoil.il.dataset import (
     read_card,
 )
 from icoil.il.errors import DatasetError, DatasetNotFoundError
+from icoil.il.state import STATE_FEATURES
 
 
 def test_write_read_round_trip(tmp_path):
     rng = np.random.default_rng(1)
     bevs = rng.integers(0, 256, (7, 8, 8, 3), dtype=np.uint8)
+    states = rng.normal(0, 1, (7, len(STATE_FEATURES))).astype(np.float32)
     with DatasetWriter(tmp_path / "d", action_table=DEFAULT_ACTION_TABLE, bev_shape=(8, 8, 3), shard_size=3) as w:
         for i in range(7):
-            w.add(bevs[i], action=i, direction=1 if i < 5 else -1, seed=40 + i // 3, level="hard", frame=i)
+            w.add(bevs[i], action=i, direction=1 if i < 5 else -1, seed=40 + i // 3, level="hard", frame=i,
+                  state=states[i])
     d = load_dataset(tmp_path / "d")
-    assert len(d) == 7 and np.array_equal(d.bev, bevs)
+    assert len(d) == 7 and np.array_equal(d.bev, bevs) and np.array_equal(d.state, states)
+    assert d.state_features == STATE_FEATURES
     assert d.action.tolist() == list(range(7)) and d.frame.tolist() == list(range(7))
     assert d.direction.tolist() == [1] * 5 + [-1] * 2
     for k, dtype in FIELDS.items():
@@ -52,7 +56,7 @@ def test_card_builder_is_pure():
 
 
 def test_writer_rejects_bad_samples(tmp_path):
-    w = DatasetWriter(tmp_path / "d", action_table=DEFAULT_ACTION_TABLE, bev_shape=(8, 8, 3))
+    w = DatasetWriter(tmp_path / "d", action_table=DEFAULT_ACTION_TABLE, bev_shape=(8, 8, 3), state_features=())
     good = np.zeros((8, 8, 3), np.uint8)
     with pytest.raises(DatasetError):
         w.add(good.astype(np.float32), action=0, direction=1, seed=0, level=0, frame=0)
@@ -88,10 +92,11 @@ def test_torch_dataset_items_and_batches(synthetic_dataset):
     d = load_dataset(synthetic_dataset)
     ds = BevDataset(d, np.array([3, 1, 4]))
     assert len(ds) == 3
-    x, y = ds[0]
+    x, s, y = ds[0]
     assert x.shape == (3, SIZE_PX, SIZE_PX) and x.dtype == torch.float32 and y.dtype == torch.int64
     assert torch.equal(x, torch.from_numpy(d.bev[3]).permute(2, 0, 1).float()) and int(y) == d.action[3]
+    assert torch.equal(s, torch.from_numpy(d.state[3]))
     loader = DataLoader(ds, batch_size=2, collate_fn=lambda b: b)
-    xb, yb = next(iter(loader))
+    xb, sb, yb = next(iter(loader))
     assert xb.shape == (2, 3, SIZE_PX, SIZE_PX) and yb.tolist() == [int(d.action[3]), int(d.action[1])]
-    assert torch.equal(xb[1], ds[1][0])
+    assert torch.equal(xb[1], ds[1][0]) and torch.equal(sb[0], s)

@@ -23,7 +23,7 @@ def test_a_few_steps_lower_the_loss(synthetic_dataset):
     mean, std = measure_normalisation(d.bev)
     net = ILNet(ILNetConfig(input=InputSpec(height_px=16, width_px=16, mean=mean, std=std),
                             conv_channels=(4, 8, 8), fc_features=(32, 16, 16)))
-    x, y = BevDataset(d).__getitems__(list(range(len(d))))
+    x, _, y = BevDataset(d).__getitems__(list(range(len(d))))
     opt = torch.optim.Adam(net.parameters(), lr=3e-3)
     with torch.no_grad():
         before = float(nn.functional.cross_entropy(net(x), y))
