@@ -126,3 +126,46 @@ def test_the_shipped_model_loads_and_gives_a_distribution(rendered_bev):
     pol.decide(_frame(msgs.image(rendered_bev, 1, "twin/base_link")))
     p = pol.last_probabilities
     assert p.shape == (11,) and np.all(p >= 0) and abs(p.sum() - 1) < 1e-9 and 0 <= entropy(p) <= math.log(11)
+
+
+def test_a_state_model_is_given_the_goal_speed_and_the_gear_sent(rendered_bev, tmp_path):
+    from icoil.co.lowlevel import BRAKE, Command
+    from icoil.il.state import il_state
+    from icoil.inputs import parking_task
+    from ..helpers import tiny_il_checkpoint
+
+    pol = ILControllerPolicy(tiny_il_checkpoint(tmp_path / "s.pt", state=True))
+    assert pol.il.state_dim == 6
+    task = parking_task(parking_task_msg())
+    bev = msgs.image(rendered_bev, 1, "twin/base_link", "rgb8")
+    frame = Frame(stamp_ns=1, ego=(-1.2, 0.9, 0.1, 0.2, None), boxes=[], task=task, bev=bev)
+    want = il_state(-1.2, 0.9, 0.1, 0.2, task.goal.x, task.goal.y, task.goal.yaw, 1)
+    assert np.array_equal(pol.state_of(frame), want)
+    d_fwd = pol.decide(frame)
+    assert d_fwd.mode == MODE_IL
+    p_fwd = pol.last_probabilities.copy()
+    # a reverse command went out (whoever decided it): the next frame's state says reverse,
+    # a brake after it keeps the gear, a reset forgets it
+    pol.command_sent(1, Command(throttle=0.3, steer=0.0, brake=0.0, reverse=True), 0)
+    pol.command_sent(2, BRAKE, 0)
+    assert pol.state_of(frame)[5] == -1
+    pol.decide(frame)
+    assert not np.allclose(pol.last_probabilities, p_fwd)  # the network sees the gear
+    pol.reset()
+    assert pol.state_of(frame)[5] == 1
+    # no task, or a NaN pose: no state, so the car brakes and the frame is counted
+    for bad in (Frame(stamp_ns=2, ego=(0.0, 0.0, 0.0, 0.0, None), boxes=[], task=None, bev=bev),
+                Frame(stamp_ns=3, ego=(float("nan"), 0.0, 0.0, 0.0, None), boxes=[], task=task, bev=bev)):
+        d = pol.decide(bad)
+        assert d.mode == MODE_STOP and d.command.brake == 1.0
+    assert pol.counters()["il_bad_state_frames"] == 2
+
+
+def test_icoil_tells_il_the_gear_of_what_was_sent(tmp_path):
+    from icoil.co.lowlevel import Command
+    from icoil.icoil_policy import ICOILPolicy
+    from ..helpers import tiny_il_checkpoint
+
+    pol = ICOILPolicy(tiny_il_checkpoint(tmp_path / "s.pt", state=True))
+    pol.command_sent(5, Command(throttle=0.2, steer=0.1, brake=0.0, reverse=True), 0)
+    assert pol.il.gear.gear == -1 and "il_bad_state_frames" in pol.counters()
