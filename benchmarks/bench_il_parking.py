@@ -17,9 +17,10 @@ timeouts and parking times (mean, max, min over the successes) per level.
 Held-out confusion matrix: on a dataset collected at evaluation seeds (`--heldout DIR`, e.g.
 `icoil collect --out out/il_heldout --seeds 1000:1006`), rows the expert's class, columns IL's.
 
-Inference: `ILPolicy.predict` (64 x 64 uint8 in, probabilities out) and the node's whole
-`decide_image` on a 160 x 160 BEV (resize included), batch 1, torch on one thread, the process
-pinned to one core; p50 and p99 in microseconds and Hz.
+Inference: `ILPolicy.predict` (64 x 64 uint8 in, probabilities out) and the node's whole step
+`decide` on a frame as the controller node hands it (a 160 x 160 rgb8 BEV message decoded and
+resized, the state made from the pose and the task, the network, the decision), batch 1, torch
+on one thread, the process pinned to one core; p50 and p99 in microseconds and Hz.
 """
 
 from __future__ import annotations
@@ -128,10 +129,15 @@ def confusion(args) -> None:
         return
     arrays = load_dataset(args.heldout)
     pol = ILPolicy(load_checkpoint(args.model))
-    logits = np.concatenate([pol.logits(arrays.bev[i:i + 512]) for i in range(0, len(arrays), 512)])
+    if pol.state_dim and tuple(arrays.state_features) != tuple(pol.state_features):
+        print(f"held-out confusion: {args.heldout} has state {arrays.state_features}, the model takes "
+              f"{pol.state_features}; skipped")
+        return
+    st = (lambda i: arrays.state[i:i + 512]) if pol.state_dim else (lambda i: None)  # noqa: E731
+    logits = np.concatenate([pol.logits(arrays.bev[i:i + 512], st(i)) for i in range(0, len(arrays), 512)])
     pred = logits.argmax(axis=1)
     eager = ILPolicy(pol_ck := load_checkpoint(args.model), variant="eager")
-    ref = np.concatenate([eager.logits(arrays.bev[i:i + 512]) for i in range(0, len(arrays), 512)])
+    ref = np.concatenate([eager.logits(arrays.bev[i:i + 512], st(i)) for i in range(0, len(arrays), 512)])
     print(f"held-out, {pol.backend} against eager: max |logit difference| {np.max(np.abs(logits - ref)):.1e}, "
           f"same argmax on {np.mean(pred == ref.argmax(axis=1)):.2%} of {len(arrays)} images ({pol_ck.path})")
     truth = arrays.action.astype(np.int64)
@@ -148,13 +154,18 @@ def confusion(args) -> None:
 
 
 def inference(args) -> None:
-    """p50 / p99 / p99.9 of ``predict`` and the node's ``decide_image`` per variant, in one process.
+    """p50 / p99 / p99.9 of ``predict`` and the node's whole step ``decide`` per variant, in one process.
 
     The variants are timed in interleaved blocks (``--inference-blocks``), so a change of load
     on this shared machine hits them alike; the process is pinned to one core, torch on one thread.
     """
     import torch
 
+    from keyspace import msgs
+
+    from icoil.co.geometry import LotBounds, Pose2D
+    from icoil.co.controller import ParkingTask
+    from icoil.controller_node import Frame
     from icoil.il.node import ILControllerPolicy
 
     try:
@@ -165,13 +176,21 @@ def inference(args) -> None:
     rng = np.random.default_rng(0)
     small = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
     big = rng.integers(0, 256, (160, 160, 3), dtype=np.uint8)
-    ref = pols[args.variants[0]].il.logits(small[None])
+    state = np.array([0.8, -0.9, 0.0, 1.0, 0.2, 1.0], np.float32)
+    first = pols[args.variants[0]].il
+    st = state if first.state_dim else None
+    ref = first.logits(small[None], st)
+    # the node's step on what the controller node hands it: a BEV message (160 x 160 rgb8, as
+    # `icoil perceive` publishes it), the odometry's pose and the parking task
+    frame = Frame(stamp_ns=1, ego=(-1.2, 0.9, 0.0, 0.2, None), boxes=[],
+                  task=ParkingTask(goal=Pose2D(x=0.25, y=-0.67, yaw=1.5708), lot=LotBounds()),
+                  bev=msgs.image(big, 1, "twin/base_link", "rgb8"))
     load0 = os.getloadavg()[0]
     print(f"inference, batch 1, torch threads {torch.get_num_threads()}, one core, gc frozen, "
           f"{args.inference_frames} frames per case in {args.inference_blocks} interleaved blocks, "
           f"load {load0:.2f} at start:")
-    cases = [(f"{v}: predict 64x64", lambda p=p: p.il.predict(small)) for v, p in pols.items()]
-    cases += [(f"{v}: decide_image 160x160", lambda p=p: p.decide_image(big)) for v, p in pols.items()]
+    cases = [(f"{v}: predict 64x64", lambda p=p: p.il.predict(small, st)) for v, p in pols.items()]
+    cases += [(f"{v}: decide (the node's whole step) 160x160", lambda p=p: p.decide(frame)) for v, p in pols.items()]
     for name, fn in cases:
         for _ in range(300):
             fn()
@@ -191,7 +210,7 @@ def inference(args) -> None:
         print(f"  {name:<50} p50 {p50:7.1f} us ({1e6 / p50:5.0f} Hz)  p99 {p99:7.1f} us ({1e6 / p99:5.0f} Hz)"
               f"  p99.9 {p999:7.1f} us")
     for v, p in pols.items():
-        diff = float(np.max(np.abs(p.il.logits(small[None]) - ref)))
+        diff = float(np.max(np.abs(p.il.logits(small[None], st) - ref)))
         print(f"  {v}: runs as {p.il.backend}, max |logit - {args.variants[0]}| = {diff:.1e}")
     print(f"  load {load0:.2f} -> {os.getloadavg()[0]:.2f}")
 

@@ -167,3 +167,13 @@ def test_calibrate_writes_the_best_candidate_to_the_config(tmp_path):
     bad = subprocess.run([*ICOIL, "calibrate", "--seed", "998", "--episodes", "5", "--config", str(cfg)],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "below 1000" in bad.stderr
+
+
+def test_wilson_interval_matches_the_textbook_values():
+    from icoil.evaluation.bench import wilson_interval
+
+    lo, hi = wilson_interval(13, 50)   # 26 %: 15.9 % - 39.6 %
+    assert lo == pytest.approx(0.1587, abs=1e-3) and hi == pytest.approx(0.3955, abs=1e-3)
+    lo, hi = wilson_interval(40, 40)   # all parked: the interval still admits failures
+    assert hi == 1.0 and lo == pytest.approx(0.9124, abs=1e-3)
+    assert wilson_interval(0, 0) is None

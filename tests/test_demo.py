@@ -34,6 +34,9 @@ def test_icoil_demo_parks_and_writes_its_outputs(tmp_path):
     assert summary["mode"] == "icoil" and summary["boxes"] == "perception" and summary["il_hz"] > 0
     from replay.cli import resim_main
 
+    # IL drove part of it (its state input, the gear of what was sent, replays too)
+    assert summary["mode_share"]["il"] > 0.05
     assert resim_main([str(out / "demo.mcap"), "--mode", "icoil", "--boxes", "perception", "--no-progress",
-                       "--out", str(tmp_path / "diff.json")]) == 0
-    assert json.loads((tmp_path / "diff.json").read_text())["frames"] > 100
+                       "--out", str(tmp_path / "diff.json"), "--tol", "0"]) == 0
+    diff = json.loads((tmp_path / "diff.json").read_text())
+    assert diff["frames"] > 100 and diff["first_divergence"] is None and diff["divergent_frames"] == 0

@@ -74,6 +74,16 @@ def execute(tasks: list[ChunkTask], workers: int, cluster: str | None, progress)
     return results
 
 
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float] | None:
+    """The Wilson score interval of a success rate (95 % by default); None for n = 0."""
+    if n <= 0:
+        return None
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z / (1 + z * z / n) * (p * (1 - p) / n + z * z / (4 * n * n)) ** 0.5
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
 def aggregate(results: list[ChunkResult]) -> dict:
     """results.json: {method: {level: {episodes, success_rate, collisions, timeouts,
     parking_time_s: {mean, max, min}, il_hz, co_hz, mode_share}}}"""
@@ -100,6 +110,7 @@ def aggregate(results: list[ChunkResult]) -> dict:
             out.setdefault(method, {})[level] = {
                 "episodes": n,
                 "success_rate": len(ok) / n if n else None,
+                "success_wilson95": wilson_interval(len(ok), n),
                 "collisions": sum(x["outcome"] == "collision" for x in recs),
                 "timeouts": sum(x["outcome"] == "timeout" for x in recs),
                 "parking_time_s": {"mean": sum(ok) / len(ok), "max": max(ok), "min": min(ok)} if ok
@@ -122,19 +133,21 @@ def aggregate(results: list[ChunkResult]) -> dict:
 def table_md(res: dict, meta: dict) -> str:
     f = lambda v, fmt: "-" if v is None else format(v, fmt)  # noqa: E731
     late = lambda c: "-" if not c else f"{c['frames']} / {c['of']}"  # noqa: E731
+    ci = lambda c: "" if not c.get("success_wilson95") else (  # noqa: E731
+        f" ({c['success_wilson95'][0]:.0%}-{c['success_wilson95'][1]:.0%})")
     lines = [f"# Evaluation ({meta['boxes']} boxes, seeds from {meta['seed']}, {meta['machine']})", ""]
     for level in LEVELS:
         rows = [(m, res[m][level]) for m in METHODS if m in res and level in res[m]]
         if not rows:
             continue
         lines += [f"## {level.capitalize()} task", "",
-                  "| method | average (s) | max (s) | min (s) | success ratio | collisions | timeouts | "
+                  "| method | average (s) | max (s) | min (s) | success ratio (95 % Wilson) | collisions | timeouts | "
                   "episodes | IL share | IL Hz | CO Hz | latency p50 / max (ms) | late frames |",
                   "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for m, c in rows:
             pt, ms, lat = c["parking_time_s"], c["mode_share"] or {}, c.get("latency_ms") or {}
             lines.append(f"| {m} | {f(pt['mean'], '.2f')} | {f(pt['max'], '.2f')} | {f(pt['min'], '.2f')} | "
-                         f"{f(c['success_rate'], '.0%')} | {c['collisions']} | {c['timeouts']} | {c['episodes']} | "
+                         f"{f(c['success_rate'], '.0%')}{ci(c)} | {c['collisions']} | {c['timeouts']} | {c['episodes']} | "
                          f"{f(ms.get('il'), '.0%')} | {f(c['il_hz'], '.0f')} | {f(c['co_hz'], '.0f')} | "
                          f"{f(lat.get('p50'), '.0f')} / {f(lat.get('max'), '.0f')} | {late(c.get('late_frames'))} |")
         lines.append("")

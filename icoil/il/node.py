@@ -133,12 +133,14 @@ class ILControllerPolicy:
         g = frame.task.goal
         return il_state(x, y, yaw, v, float(g.x), float(g.y), float(g.yaw), self.gear.gear)
 
-    def decide_image(self, bev_rgb: np.ndarray, stamp_ns: int = 0, state: np.ndarray | None = None) -> Decision:
+    def decide_image(self, bev_rgb: np.ndarray, stamp_ns: int = 0, state: np.ndarray | None = None,
+                     started_s: float | None = None) -> Decision:
         """Decide on a BEV image (H x W x 3 uint8 RGB, any size: resized to the model's input) and,
-        for a model with state features, the frame's state vector (:meth:`state_of`)."""
+        for a model with state features, the frame's state vector (:meth:`state_of`).
+        ``il_time_s`` counts from ``started_s`` (``time.perf_counter``; default: now)."""
         from icoil.perception.bev import to_il_input
 
-        t0 = time.perf_counter()
+        t0 = time.perf_counter() if started_s is None else started_s
         x = bev_rgb if bev_rgb.shape[:2] == (self.size_px, self.size_px) else to_il_input(bev_rgb, self.size_px)
         pred = self.il.predict(np.ascontiguousarray(x, dtype=np.uint8), state)
         elapsed = time.perf_counter() - t0
@@ -157,6 +159,9 @@ class ILControllerPolicy:
                         extra={"action": pred.action_index, "probabilities": pred.probabilities})
 
     def decide(self, frame: Frame) -> Decision:
+        """The node's whole IL step (``il_time_s`` counts all of it): the BEV message decoded,
+        the state made, resized, classified, the probabilities published."""
+        t0 = time.perf_counter()
         if frame.bev is None:
             self.no_bev += 1
             return Decision(command=BRAKE, mode=MODE_STOP, detail="no BEV image yet")
@@ -174,4 +179,4 @@ class ILControllerPolicy:
             self.bad_state += 1
             log.warning("no IL state (%d so far): %s", self.bad_state, exc)
             return Decision(command=BRAKE, mode=MODE_STOP, detail=f"bad IL state: {exc}")
-        return self.decide_image(img, frame.stamp_ns, state)
+        return self.decide_image(img, frame.stamp_ns, state, started_s=t0)

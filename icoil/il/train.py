@@ -277,11 +277,14 @@ def train(dataset_dir, out_dir: str | os.PathLike, config: TrainConfig | None = 
             save_checkpoint(best_path, _on_cpu(net, net_config), table,
                             {**meta, "epoch": epoch, "val_accuracy": val_acc, "val_loss": val_loss})
     rate = seen_total / max(train_s, 1e-9)
-    meta["train_samples_per_s"] = round(rate, 1)
+    meta.update(train_samples_per_s=round(rate, 1), train_wall_s=round(time.monotonic() - t0, 1),
+                epochs_run=config.epochs)
     save_checkpoint(last_path, _on_cpu(net, net_config), table,
                     {**meta, "epoch": config.epochs, "val_accuracy": history["val_accuracy"][-1],
                      "val_loss": history["val_loss"][-1]})
-    best_net = load_checkpoint(best_path).net.to(device)
+    best = load_checkpoint(best_path)  # (its metadata gets the whole run's figures too)
+    save_checkpoint(best_path, best.net, table, {**best.metadata, **meta})
+    best_net = best.net.to(device)
     _, _, truth, pred = _evaluate(best_net, val_loader, device)
     confusion = confusion_matrix(truth, pred, table.num_classes)
     np.save(out / "confusion.npy", confusion)

@@ -122,8 +122,16 @@ def test_the_shipped_model_loads_and_gives_a_distribution(rendered_bev):
     ckpt = load_checkpoint()
     assert ckpt.config.input.hwc == (64, 64, 3) and ckpt.action_table.num_classes == 11
     assert ckpt.metadata["val_accuracy"] > 0.5
+    # it carries its dataset card and how it was trained
+    card = ckpt.metadata["dataset_card"]
+    assert card["num_samples"] > 10_000 and card["episodes"] > 100 and ckpt.metadata["epochs_run"] >= 1
     pol = ILControllerPolicy()
-    pol.decide(_frame(msgs.image(rendered_bev, 1, "twin/base_link")))
+    from icoil.inputs import parking_task
+
+    frame = _frame(msgs.image(rendered_bev, 1, "twin/base_link"))
+    frame.task = parking_task(parking_task_msg())
+    d = pol.decide(frame)
+    assert d.mode == MODE_IL
     p = pol.last_probabilities
     assert p.shape == (11,) and np.all(p >= 0) and abs(p.sum() - 1) < 1e-9 and 0 <= entropy(p) <= math.log(11)
 
