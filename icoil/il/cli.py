@@ -46,6 +46,10 @@ def build_train_parser() -> argparse.ArgumentParser:
     p.add_argument("--lr-schedule", default=d.lr_schedule, choices=("cosine", "constant"))
     p.add_argument("--class-weighting", default=d.class_weighting, choices=("inverse_sqrt", "none"))
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: every core)")
+    p.add_argument("--stop-zone", type=float, nargs=3, default=d.stop_zone, metavar=("X_M", "Y_M", "YAW_DEG"),
+                   help="label stop where the goal is within X_M, Y_M and YAW_DEG of the ego pose "
+                        "(default %(default)s; needs a dataset with state)")
+    p.add_argument("--no-stop-zone", action="store_true", help="train on the expert's labels as they are")
     p.add_argument("--precision", default=d.precision, choices=("auto", "fp32", "bf16"),
                    help="auto: bfloat16 autocast where the CPU has native bf16, else fp32 (default %(default)s)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -64,7 +68,8 @@ def train_main(argv: list[str] | None = None) -> int:
                              device=args.device, progress=not args.no_progress,
                              conv_channels=args.conv_channels, fc_features=args.fc_features, inputs=args.inputs,
                              lr_schedule=args.lr_schedule, class_weighting=args.class_weighting,
-                             num_threads=args.threads, precision=args.precision)
+                             num_threads=args.threads, precision=args.precision,
+                             stop_zone=None if args.no_stop_zone else tuple(args.stop_zone))
         result = train(args.dataset if len(args.dataset) > 1 else args.dataset[0], args.out, config)
     except (ILError, ValueError) as exc:
         print(f"icoil train: error: {exc}", file=sys.stderr)

@@ -72,6 +72,9 @@ class TrainConfig:
     lr_schedule: str = "cosine"
     class_weighting: str = "inverse_sqrt"
     num_threads: int | None = None   # torch threads (None: every core)
+    # IL's stop zone: a sample whose state puts the goal within (x, y) metres and yaw degrees of
+    # the ego pose is labelled stop (None: the expert's labels as they are). Docs: il.md "Labels".
+    stop_zone: tuple[float, float, float] | None = (0.05, 0.05, 8.0)
     # "auto": bfloat16 autocast where the CPU has native bf16 (oneDNN; float32 weights and
     # optimizer), else float32; "fp32": float32 throughout
     precision: str = "auto"
@@ -144,6 +147,28 @@ def measure_state_normalisation(state: np.ndarray) -> tuple[tuple[float, ...], t
     return tuple(float(v) for v in x.mean(axis=0)), tuple(float(v) for v in np.maximum(x.std(axis=0), 1e-3))
 
 
+def stop_zone_labels(action: np.ndarray, state: np.ndarray, features: tuple[str, ...], stop_index: int,
+                     zone: tuple[float, float, float]) -> np.ndarray:
+    """The labels with every sample inside the goal's stop zone set to ``stop_index``.
+
+    IL has one speed, a 0.3 m/s creep. The expert creeps the last centimetres to the goal at a
+    few cm/s and brakes once there, so its stop labels come where a 0.3 m/s learner has already
+    passed the goal: a learner that copies them reverses into the back curb (the image-and-state
+    model did, on every such episode). Inside the zone (|goal_x| <= x, |goal_y| <= y, the heading
+    error <= yaw degrees: the whole footprint is then inside the slot, as the judge wants it) the
+    label is stop, so IL brakes while it is still in the slot. Pure: arrays in, labels out.
+    """
+    need = ("goal_x_m", "goal_y_m", "goal_cos_yaw", "goal_sin_yaw")
+    if not all(f in features for f in need):
+        raise DatasetError(f"the stop zone needs the state features {need}; the dataset has {features}")
+    gx, gy, gc, gs = (state[:, features.index(f)] for f in need)
+    zx, zy, zyaw = zone
+    inside = (np.abs(gx) <= zx) & (np.abs(gy) <= zy) & (np.abs(np.arctan2(gs, gc)) <= np.deg2rad(zyaw))
+    out = action.copy()
+    out[inside] = stop_index
+    return out
+
+
 def class_weights(labels: np.ndarray, num_classes: int, kind: str) -> torch.Tensor | None:
     """Loss weight per class: 1/sqrt(share) normalised to a sample-weighted mean of 1 ("inverse_sqrt"),
     or None ("none"). A class absent from the training split gets the largest present weight."""
@@ -204,6 +229,12 @@ def train(dataset_dir, out_dir: str | os.PathLike, config: TrainConfig | None = 
     features = arrays.state_features if config.inputs == "bev+state" else ()
     if config.inputs == "bev+state" and not features:
         raise DatasetError(f"{dataset_dir} holds no state (a version-1 dataset): train with inputs='bev'")
+    relabelled = 0
+    if config.stop_zone is not None and arrays.state_features:
+        action = stop_zone_labels(arrays.action, arrays.state, arrays.state_features, table.STOP_INDEX,
+                                  config.stop_zone)
+        relabelled = int(np.sum(action != arrays.action))
+        arrays = dataclasses.replace(arrays, action=action)
     if not features:
         arrays = dataclasses.replace(arrays, state=np.zeros((len(arrays), 0), np.float32))
     train_idx, val_idx = split_episodes(arrays, config.val_fraction, config.seed)
@@ -236,7 +267,7 @@ def train(dataset_dir, out_dir: str | os.PathLike, config: TrainConfig | None = 
             "dataset": [str(d) for d in dataset_dir] if isinstance(dataset_dir, (list, tuple)) else str(dataset_dir),
             "dataset_card": _card_summary(arrays.card),
             "num_train": int(train_idx.size), "num_val": int(val_idx.size), "torch": str(torch.__version__),
-            "autocast_bf16": bf16,
+            "autocast_bf16": bf16, "stop_zone_relabelled": relabelled,
             "class_weights": None if weights is None else [round(float(v), 4) for v in weights.cpu()]}
     best_key, best_epoch, best_acc = (-math.inf, -math.inf), 0, 0.0
     best_path, last_path = out / "best.pt", out / "last.pt"

@@ -100,3 +100,20 @@ def test_state_checkpoint_round_trip_and_variants(tmp_path):
         ort.predict(bev, np.full(6, np.nan, np.float32))
     with pytest.raises(InvalidInputError):
         ort.predict(bev, np.zeros(5, np.float32))
+
+
+def test_the_stop_zone_labels_stop_inside_the_slot_only():
+    from icoil.il.train import stop_zone_labels
+
+    #                 goal_x  goal_y  cos   sin   v     gear
+    state = np.array([[-0.04, 0.01, 1.0, 0.0, -0.3, -1],    # 4 cm before the goal, aligned: stop
+                      [0.03, -0.02, 1.0, 0.0, -0.3, -1],    # 3 cm past it: stop
+                      [-0.30, 0.00, 1.0, 0.0, -0.3, -1],    # still 30 cm to go: the expert's label
+                      [-0.02, 0.08, 1.0, 0.0, -0.3, -1],    # 8 cm to the side: the expert's label
+                      [0.00, 0.00, math.cos(0.3), math.sin(0.3), 0.0, -1]],  # 17 deg off: the expert's
+                     np.float32)
+    action = np.array([8, 8, 8, 7, 9], np.int16)
+    out = stop_zone_labels(action, state, STATE_FEATURES, 0, (0.05, 0.05, 8.0))
+    assert out.tolist() == [0, 0, 8, 7, 9] and action.tolist() == [8, 8, 8, 7, 9]
+    with pytest.raises(Exception, match="stop zone needs"):
+        stop_zone_labels(action, state[:, :2], ("goal_x_m", "speed_mps"), 0, (0.05, 0.05, 8.0))
