@@ -78,12 +78,16 @@ def test_onnxruntime_is_the_default_and_matches_eager_on_the_shipped_model():
     rng = np.random.default_rng(3)
     bevs = rng.integers(0, 256, (32, *ck.config.input.hwc), dtype=np.uint8)
     bevs[:8] = bevs[:8] // 8 + 100  # smooth, low-contrast images too, near a real BEV's range
-    ref = eager.logits(bevs)
-    got = ort_pol.logits(bevs)
+    states = None
+    if ck.config.state_dim:  # goals within 2 m, speeds within the creep, both gears
+        states = np.column_stack([rng.uniform(-2, 2, (32, 2)), np.cos(a := rng.uniform(-3, 3, 32)), np.sin(a),
+                                  rng.uniform(-0.3, 0.3, 32), rng.choice([-1.0, 1.0], 32)]).astype(np.float32)
+    ref = eager.logits(bevs, states)
+    got = ort_pol.logits(bevs, states)
     assert got.dtype == np.float32 and got.shape == ref.shape
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-5)
     assert np.array_equal(got.argmax(axis=1), ref.argmax(axis=1))
-    for bev, want in zip(bevs[:4], ref[:4]):
-        pred = ort_pol.predict(bev)
+    for i, (bev, want) in enumerate(zip(bevs[:4], ref[:4])):
+        pred = ort_pol.predict(bev, None if states is None else states[i])
         np.testing.assert_allclose(pred.probabilities, softmax64(want), atol=1e-6)
         assert pred.action_index == int(np.argmax(want))
