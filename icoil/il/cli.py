@@ -101,6 +101,8 @@ def build_collect_parser() -> argparse.ArgumentParser:
                         "while the expert labels (default %(default)s)")
     p.add_argument("--learner", metavar="CKPT", help="IL checkpoint that drives perturbed segments")
     p.add_argument("--segment-frames", type=int, default=d.segment_frames, help="frames per driver segment")
+    p.add_argument("--perturb-first-segment", action="store_true",
+                   help="the first segment may be driven by the learner / noisy expert too (default: the expert)")
     p.add_argument("--noise-steer", type=float, default=d.noise_steer, help="noisy expert steer offset bound")
     p.add_argument("--stride-forward", type=int, default=d.stride_forward, help="record every n-th forward frame")
     p.add_argument("--stride-reverse", type=int, default=d.stride_reverse, help="record every n-th reverse frame")
@@ -134,6 +136,7 @@ def collect_main(argv: list[str] | None = None) -> int:
         a, b = parse_seeds(args.seeds)
         config = CollectConfig(levels=tuple(args.levels), seed_start=a, seed_stop=b, starts=tuple(args.starts),
                                dagger_p=args.dagger, learner=args.learner, segment_frames=args.segment_frames,
+                               perturb_first_segment=args.perturb_first_segment,
                                noise_steer=args.noise_steer, stride_forward=args.stride_forward,
                                stride_reverse=args.stride_reverse, colour_jitter=args.colour_jitter,
                                max_frames=args.max_frames, max_stop_run=args.max_stop_run, rng_seed=args.rng_seed, workers=args.workers,

@@ -63,6 +63,9 @@ class CollectConfig:
     starts: tuple[str, ...] = STARTS
     dagger_p: float = 0.0            # probability per segment that the perturbation driver drives
     segment_frames: int = 20         # 1 s of 20 Hz frames
+    # the first segment may be perturbed too (False: the expert always starts the episode; the
+    # learner's start manoeuvre is then never labelled, docs/il.md "IL-only parking")
+    perturb_first_segment: bool = False
     learner: str | None = None       # checkpoint path: the learner drives perturbed segments
     noise_steer: float = 0.6         # noisy expert: steer offset U(-s, s) per segment (CARLA units)
     noise_throttle: tuple[float, float] = (0.7, 1.3)  # noisy expert: throttle scale per segment
@@ -211,7 +214,7 @@ class _Episode:
             sim.reset(self.scenario)
             while frame < cfg.max_frames:
                 if frame % cfg.segment_frames == 0:
-                    perturb = frame > 0 and self.rng.random() < cfg.dagger_p
+                    perturb = (frame > 0 or cfg.perturb_first_segment) and self.rng.random() < cfg.dagger_p
                     steer_off = float(self.rng.uniform(-cfg.noise_steer, cfg.noise_steer))
                     thr_scale = float(self.rng.uniform(*cfg.noise_throttle))
                 s = sim.ego_state()

@@ -67,6 +67,10 @@ def test_dagger_segments_with_a_learner_or_a_noisy_expert(tmp_path):
         assert ep["perturbed_frames"] == ep["frames"] - 10 > 0     # every segment but the first
         # recorded every 4th frame forward, every 2nd in reverse: how many depends on the path driven
         assert 0 < card["num_samples"] <= ep["frames"] // 2
+    cfg = CollectConfig(levels=("normal",), seed_start=2, seed_stop=3, max_frames=20, dagger_p=1.0,
+                        segment_frames=10, learner=str(ckpt), perturb_first_segment=True, progress=False)
+    ep = collect(tmp_path / "from_start", cfg)["meta"]["episodes_detail"][0]
+    assert ep["perturbed_frames"] == ep["frames"] == 20                # the learner starts it too
 
 
 def test_bad_config_is_refused():
