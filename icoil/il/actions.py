@@ -110,6 +110,15 @@ class ActionTable:
             raise InvalidActionError(f"class index {i} outside [0, {len(self._classes)})")
         return self._classes[i]
 
+    #: the smallest throttle a command without brake can have and still mean to move (the
+    #: expert's first frame out of a standstill asks for 0.05 m/s: see ``intent_label``)
+    INTENT_THROTTLE_MIN = 0.01
+
+    def intends_motion(self, throttle: float, brake: float, hand_brake: bool = False) -> bool:
+        """True when a command means to move the car: no hand brake, brake below the threshold and
+        some throttle. (NaN is not motion.)"""
+        return (not hand_brake and brake < self.brake_threshold and throttle > self.INTENT_THROTTLE_MIN)
+
     def encode(self, throttle: float, brake: float, steer: float, reverse: bool) -> int:
         """The class index nearest to a continuous command (rule in the module docstring).
 

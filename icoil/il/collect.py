@@ -132,10 +132,10 @@ def intent_label(table: ActionTable, throttle: float, brake: float, steer: float
     command with ``brake < brake_threshold`` and ``throttle > 0.01`` is labelled as the moving
     class of its gear (IL's only speed is the creep); everything else as ``encode`` says.
     """
-    if not hand_brake and brake < table.brake_threshold and throttle > 0.01:
-        throttle = max(throttle, table.move_throttle_threshold)
     if hand_brake:
         return table.STOP_INDEX
+    if table.intends_motion(throttle, brake):
+        throttle = max(throttle, table.move_throttle_threshold)
     return table.encode(throttle, brake, steer, reverse)
 
 
@@ -209,7 +209,7 @@ class _Episode:
         perturbed = frame = stop_run = 0
         status = None
         perturb, steer_off, thr_scale = False, 0.0, 1.0
-        gear = GearMemory(brake_threshold=table.brake_threshold)
+        gear = GearMemory(table)
         with TwinSim(self.twin_config) as sim:
             sim.reset(self.scenario)
             while frame < cfg.max_frames:

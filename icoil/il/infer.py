@@ -166,16 +166,17 @@ class ILPolicy:
         return s
 
     def _run(self, bevs: np.ndarray, states: np.ndarray | None) -> np.ndarray:
+        """The network's logits (a view of torch's output for the torch variants: copy to keep)."""
         if self._ort is not None:
             return self._ort(bevs, states)
         args = (self._to_tensor(bevs),) + (() if states is None else (torch.from_numpy(states),))
         with self._grad_ctx():
-            return self._fn(*args).numpy().copy()
+            return self._fn(*args).numpy()
 
     def logits(self, bevs: np.ndarray, states: np.ndarray | None = None) -> np.ndarray:
         """Float32 logits N x M for a uint8 batch N x H x W x C (and its states N x K, if the model takes them)."""
         bevs = self._check(bevs, batched=True)
-        return self._run(bevs, self._check_state(states, bevs.shape[0]))
+        return np.array(self._run(bevs, self._check_state(states, bevs.shape[0])), copy=True)
 
     def predict(self, bev: np.ndarray, state: np.ndarray | None = None) -> ILPrediction:
         """Classify one uint8 BEV image H x W x C (RGB, ego-centred), with its state vector

@@ -91,7 +91,7 @@ class ILControllerPolicy:
                                          f"{self.il.spec.hwc}")
         self._pub = None
         self._pub_node = None
-        self.gear = GearMemory(brake_threshold=self.il.action_table.brake_threshold)
+        self.gear = GearMemory(self.il.action_table)
         self.no_bev = 0
         self.bad_bev = 0
         self.bad_state = 0

@@ -26,8 +26,12 @@ from the twin's ego state and the gear of the command driven; the controller (``
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from icoil.il.actions import ActionTable
 
 __all__ = ["STATE_FEATURES", "STATE_DIM", "il_state", "GearMemory"]
 
@@ -54,14 +58,14 @@ class GearMemory:
     """The gear of the last moving command sent (+1 forward, -1 reverse; forward at a reset).
 
     A brake or stop command keeps the gear: at a cusp the car stands in the gear it arrived in
-    until a command moves it the other way. ``moving`` is a command with brake below
-    ``brake_threshold`` and throttle above ``throttle_min`` (the action table's rule for a
-    moving class).
+    until a command moves it the other way. A command moves when the action table says it means
+    to (:meth:`~icoil.il.actions.ActionTable.intends_motion`: the rule the expert's labels follow).
     """
 
-    def __init__(self, brake_threshold: float = 0.1, throttle_min: float = 0.01) -> None:
-        self.brake_threshold = float(brake_threshold)
-        self.throttle_min = float(throttle_min)
+    def __init__(self, table: "ActionTable | None" = None) -> None:
+        from icoil.il.actions import ActionTable
+
+        self.table = table or ActionTable()
         self.gear = 1
 
     def reset(self) -> None:
@@ -69,7 +73,6 @@ class GearMemory:
 
     def sent(self, throttle: float, brake: float, reverse: bool, hand_brake: bool = False) -> int:
         """Tell it a command went out; returns the gear after it."""
-        if (not hand_brake and math.isfinite(throttle) and math.isfinite(brake)
-                and brake < self.brake_threshold and throttle > self.throttle_min):
+        if self.table.intends_motion(throttle, brake, hand_brake):
             self.gear = -1 if reverse else 1
         return self.gear

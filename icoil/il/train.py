@@ -133,18 +133,17 @@ def split_episodes(arrays: DemoArrays, val_fraction: float, seed: int) -> tuple[
 
 def measure_normalisation(bev: np.ndarray) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """Per-channel mean and std of uint8 images N x H x W x C, in [0, 1] pixel units (std >= 1e-3)."""
-    x = bev.reshape(-1, bev.shape[-1]).astype(np.float64) / 255.0
-    mean = x.mean(axis=0)
-    std = np.maximum(x.std(axis=0), 1e-3)
-    return tuple(float(v) for v in mean), tuple(float(v) for v in std)
+    return _mean_std(bev.reshape(-1, bev.shape[-1]).astype(np.float64) / 255.0)
+
+
+def _mean_std(x: np.ndarray) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Column means and stds (std >= 1e-3) of a float64 N x K array."""
+    return tuple(float(v) for v in x.mean(axis=0)), tuple(float(v) for v in np.maximum(x.std(axis=0), 1e-3))
 
 
 def measure_state_normalisation(state: np.ndarray) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """Per-feature mean and std of states N x K (std >= 1e-3)."""
-    if state.shape[1] == 0:
-        return (), ()
-    x = state.astype(np.float64)
-    return tuple(float(v) for v in x.mean(axis=0)), tuple(float(v) for v in np.maximum(x.std(axis=0), 1e-3))
+    return ((), ()) if state.shape[1] == 0 else _mean_std(state.astype(np.float64))
 
 
 def stop_zone_labels(action: np.ndarray, state: np.ndarray, features: tuple[str, ...], stop_index: int,
@@ -222,8 +221,7 @@ def train(dataset_dir, out_dir: str | os.PathLike, config: TrainConfig | None = 
     config = config or TrainConfig()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    if config.num_threads is not None or config.device != "cuda":
-        torch.set_num_threads(config.num_threads or max(1, os.cpu_count() or 1))
+    torch.set_num_threads(config.num_threads or max(1, os.cpu_count() or 1))
     arrays = load_datasets(dataset_dir)
     table = arrays.action_table
     features = arrays.state_features if config.inputs == "bev+state" else ()
