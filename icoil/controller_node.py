@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import math
+import statistics
 import threading
 import time
 from collections import OrderedDict, deque
@@ -91,11 +92,15 @@ class EpisodeStats:
     def to_dict(self) -> dict:
         n = max(1, self.frames)
         mean = lambda v: sum(v) / len(v) if v else None  # noqa: E731
-        il, co = mean(self.il_times_s), mean(self.co_times_s)
+        median = lambda v: statistics.median(v) if v else None  # noqa: E731
+        il, co = median(self.il_times_s), median(self.co_times_s)
+        # the rates are 1 / the median step (p50): one slow frame does not set an episode's figure
         return {"frames": self.frames, "mode_share": {"il": self.mode_frames.get(0, 0) / n,
                                                        "co": self.mode_frames.get(1, 0) / n},
                 "il_hz": 1.0 / il if il else None, "co_hz": 1.0 / co if co else None,
-                "il_mean_s": il, "co_mean_s": co, "late_frames": self.late_frames}
+                "il_p50_s": il, "co_p50_s": co,
+                "il_mean_s": mean(self.il_times_s), "co_mean_s": mean(self.co_times_s),
+                "late_frames": self.late_frames}
 
 
 class Policy(Protocol):

@@ -81,3 +81,17 @@ def test_a_new_episode_reusing_the_last_ones_stamps_gets_its_own_deadlines():
         assert fired == [S // 20, 2 * S // 20, 3 * S // 20, S // 20]
     finally:
         dl.close()
+
+
+def test_an_episodes_rates_are_one_over_its_median_step_not_its_mean():
+    from icoil.controller_node import Decision, EpisodeStats
+    from icoil.co.lowlevel import BRAKE
+
+    stats = EpisodeStats()
+    for t in (0.0004, 0.0005, 0.0006, 0.0005, 0.05):  # one slow frame (a garbage collection, a preemption)
+        stats.add(Decision(command=BRAKE, mode=0, il_time_s=t))
+    stats.add(Decision(command=BRAKE, mode=1, co_time_s=0.01))
+    d = stats.to_dict()
+    assert d["il_p50_s"] == 0.0005 and abs(d["il_hz"] - 2000.0) < 1e-6
+    assert abs(d["il_mean_s"] - 0.01040) < 1e-9  # the mean would say 96 Hz
+    assert d["co_hz"] == 100.0 and d["mode_share"] == {"il": 5 / 6, "co": 1 / 6}

@@ -102,8 +102,9 @@ def aggregate(results: list[ChunkResult]) -> dict:
         for level, c in levels.items():
             recs = c["records"]
             ok = [x["parking_time_s"] for x in recs if x["outcome"] == "success"]
-            il = [s["il_mean_s"] for s in c["stats"] if s.get("il_mean_s")]
-            co = [s["co_mean_s"] for s in c["stats"] if s.get("co_mean_s")]
+            # the episodes' median step times (older records carry only the mean)
+            il = [s.get("il_p50_s") or s["il_mean_s"] for s in c["stats"] if s.get("il_mean_s")]
+            co = [s.get("co_p50_s") or s["co_mean_s"] for s in c["stats"] if s.get("co_mean_s")]
             share = [s["mode_share"] for s in c["stats"]]
             lat = [x["command_latency_ms"] for x in recs if x.get("command_latency_ms")]
             n = len(recs)
@@ -115,8 +116,9 @@ def aggregate(results: list[ChunkResult]) -> dict:
                 "timeouts": sum(x["outcome"] == "timeout" for x in recs),
                 "parking_time_s": {"mean": sum(ok) / len(ok), "max": max(ok), "min": min(ok)} if ok
                 else {"mean": None, "max": None, "min": None},
-                "il_hz": 1.0 / (sum(il) / len(il)) if il else None,
-                "co_hz": 1.0 / (sum(co) / len(co)) if co else None,
+                # 1 / the median over the episodes of each episode's median step (p50)
+                "il_hz": 1.0 / statistics.median(il) if il else None,
+                "co_hz": 1.0 / statistics.median(co) if co else None,
                 "mode_share": {k: sum(s[k] for s in share) / len(share) for k in ("il", "co")} if share else None,
                 # the twin's measured command latency: median of the episodes' p50s, and the max
                 "latency_ms": {"p50": float(statistics.median(x["p50"] for x in lat)),
@@ -153,7 +155,9 @@ def table_md(res: dict, meta: dict) -> str:
         lines.append("")
     lines.append("Parking time is sim seconds over successful episodes. Latency: the twin's measured wall time "
                  "from a frame on the wire to the command answering it (perception + controller; the command "
-                 "acts that much later in sim time), median of the episodes' p50 and the largest. Late frames: "
+                 "acts that much later in sim time), median of the episodes' p50 and the largest. IL Hz, CO Hz: "
+                 "1 / the controller's own step time (IL: the node's whole step; CO: the MPC), median of the "
+                 "episodes' p50, on a machine shared by every worker's twin and perception. Late frames: "
                  "answered by the controller's brake at its answer deadline, of all frames. The paper "
                  "(CARLA, full-size car): iCOIL 94/91/92 %, IL 72/36/33 % on easy/normal/hard; IL 75 Hz, CO 18 Hz.")
     return "\n".join(lines) + "\n"

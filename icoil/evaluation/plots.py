@@ -155,7 +155,7 @@ def plot_modes(s: RunSeries, out_png: str | Path, title: str = "") -> None:
 
 
 def summarize(s: RunSeries) -> dict:
-    """mode share over frames and the measured IL / CO frequencies (1 / mean compute time)."""
+    """mode share over frames and the measured IL / CO frequencies (1 / the median compute time, p50)."""
     st = list(s.status.values())
     n = max(1, len(st))
     il = [m.il_solve_time_s for m in st if m.il_solve_time_s > 0]
@@ -163,8 +163,8 @@ def summarize(s: RunSeries) -> dict:
     return {
         "frames": len(st),
         "mode_share": {"il": sum(m.mode == 0 for m in st) / n, "co": sum(m.mode == 1 for m in st) / n},
-        "il_hz": 1.0 / float(np.mean(il)) if il else None,
-        "co_hz": 1.0 / float(np.mean(co)) if co else None,
+        "il_hz": 1.0 / float(np.median(il)) if il else None,
+        "co_hz": 1.0 / float(np.median(co)) if co else None,
         "co_solve_ms": {"p50": 1e3 * float(np.percentile(co, 50)), "p99": 1e3 * float(np.percentile(co, 99))}
         if co else None,
     }
