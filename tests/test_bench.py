@@ -149,6 +149,7 @@ def test_a_chunk_keeps_the_recording_of_a_failed_episode_only(tmp_path):
 def test_calibrate_writes_the_best_candidate_to_the_config(tmp_path):
     """`icoil calibrate` end to end on one validation seed per candidate: the sweep has a row per
     (lambda, T), the config it writes loads as the HSA settings of the best one."""
+    from icoil.evaluation.calibrate import best_candidate
     from icoil.icoil_policy import load_hsa_config
 
     cfg, out = tmp_path / "hsa.toml", tmp_path / "cal"
@@ -161,12 +162,29 @@ def test_calibrate_writes_the_best_candidate_to_the_config(tmp_path):
     # lambda 1000 leaves IL in charge almost always, lambda 0.001 hands CO the scene
     assert sweep[0]["il_share"] < sweep[1]["il_share"]
     hsa = load_hsa_config(cfg)
-    best = max(sweep, key=lambda s: (s["success_rate"], -s["collisions"], -(s["parking_time_mean_s"] or 1e9)))
+    best = best_candidate(sweep)
     assert hsa.lambda_ == best["lambda_"] and hsa.guard_frames == 20
     assert f"best: lambda {best['lambda_']}" in proc.stdout
     bad = subprocess.run([*ICOIL, "calibrate", "--seed", "998", "--episodes", "5", "--config", str(cfg)],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "below 1000" in bad.stderr
+
+
+def test_calibration_prefers_success_then_no_collisions_then_the_il_share_then_the_time():
+    from icoil.evaluation.calibrate import best_candidate
+
+    def row(lam, ok, coll, time_s, share):
+        return {"lambda_": lam, "window_frames": 20, "success_rate": ok, "collisions": coll,
+                "parking_time_mean_s": time_s, "il_share": share}
+
+    sweep = [row(0.001, 1.0, 0, 15.0, 0.02), row(0.01, 1.0, 0, 16.0, 0.35), row(0.05, 1.0, 1, 14.0, 0.6),
+             row(0.2, 0.9, 0, 13.0, 0.8)]
+    assert best_candidate(sweep)["lambda_"] == 0.01            # as safe as 0.001, IL drives far more
+    assert best_candidate(sweep, "time")["lambda_"] == 0.001   # as safe, and faster
+    sweep[1]["success_rate"] = 0.95                             # a miss outranks any share
+    assert best_candidate(sweep)["lambda_"] == 0.001
+    with pytest.raises(ValueError):
+        best_candidate(sweep, "share")
 
 
 def test_wilson_interval_matches_the_textbook_values():

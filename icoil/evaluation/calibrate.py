@@ -2,10 +2,15 @@
 
 The paper tunes lambda "empirically"; here that is a sweep: every (lambda, T) candidate runs
 iCOIL on the validation seeds of each level (seeds 500.., never the evaluation seeds >= 1000),
-through the same chunk runner as ``icoil bench``. The best candidate (highest success rate,
-then fewest collisions, then shortest mean parking time) is written to the ``[hsa]`` table of
-the config (default: the shipped ``icoil/config/icoil.toml``), with the sweep beside it. The
-command is :func:`icoil.evaluation.cli.calibrate_main`.
+through the same chunk runner as ``icoil bench``. The best candidate (:func:`best_candidate`:
+highest success rate, then fewest collisions, then, by default, the largest IL share, then the
+shortest mean parking time) is written to the ``[hsa]`` table of the config (default: the
+shipped ``icoil/config/icoil.toml``), with the sweep beside it. The command is
+:func:`icoil.evaluation.cli.calibrate_main`.
+
+Why the IL share before the parking time: HSA exists to hand IL, the fast mode, every frame it
+can drive as safely as CO; among candidates that park as often and collide as rarely, the one
+that uses IL most is the design point. ``prefer="time"`` ranks the parking time first instead.
 """
 
 from __future__ import annotations
@@ -18,6 +23,20 @@ from icoil.evaluation.bench import execute
 from icoil.evaluation.runner import ChunkTask
 
 VALIDATION_SEED0 = 500
+PREFERENCES = ("il-share", "time")
+
+
+def best_candidate(sweep: list[dict], prefer: str = "il-share") -> dict:
+    """The sweep's best row: highest success rate, fewest collisions, then the larger IL share and
+    the shorter mean parking time (``prefer="il-share"``) or the other way round (``"time"``)."""
+    if prefer not in PREFERENCES:
+        raise ValueError(f"prefer must be one of {PREFERENCES}, got {prefer!r}")
+
+    def key(s: dict):
+        share, time_s = s["il_share"] or 0.0, -(s["parking_time_mean_s"] or 1e9)
+        return (s["success_rate"], -s["collisions"]) + ((share, time_s) if prefer == "il-share" else (time_s, share))
+
+    return max(sweep, key=key)
 
 
 def write_config(path: Path, values: dict, comment: str) -> None:
@@ -28,7 +47,8 @@ def write_config(path: Path, values: dict, comment: str) -> None:
 
 
 def calibrate(lambdas, windows, levels, episodes: int, seed: int, boxes: str, workers: int,
-              cluster: str | None, config: Path, out: Path, progress=lambda result: None) -> tuple[list[dict], dict]:
+              cluster: str | None, config: Path, out: Path, progress=lambda result: None,
+              prefer: str = "il-share") -> tuple[list[dict], dict]:
     """Run the sweep; write ``out/sweep.json`` and the best candidate's ``[hsa]`` table to
     ``config``. Returns (the sweep's rows, the best row). ``progress`` gets each chunk result."""
     if seed + episodes > 1000:
@@ -61,14 +81,14 @@ def calibrate(lambdas, windows, levels, episodes: int, seed: int, boxes: str, wo
                       "collisions": sum(x["outcome"] == "collision" for x in recs),
                       "parking_time_mean_s": sum(ok) / len(ok) if ok else None,
                       "il_share": sum(share) / len(share) if share else None})
-    best = max(sweep, key=lambda s: (s["success_rate"], -s["collisions"], -(s["parking_time_mean_s"] or 1e9),
-                                     s["il_share"] or 0.0))
+    best = best_candidate(sweep, prefer)
     (out / "sweep.json").write_text(json.dumps(sweep, indent=2))
     write_config(config, {"lambda_": best["lambda_"], "window_frames": best["window_frames"],
                           "guard_frames": 20},
                  f"HSA thresholds for `icoil drive --mode icoil`, written by `icoil calibrate`\n"
                  f"from validation seeds {seed}..{seed + episodes - 1} of {', '.join(levels)} "
-                 f"({boxes} boxes);\nevaluation seeds (>= 1000) are never used for tuning. Sweep: {out}/sweep.json\n"
+                 f"({boxes} boxes, preferring {prefer});\nevaluation seeds (>= 1000) are never used for tuning. "
+                 f"Sweep: {out}/sweep.json\n"
                  f"best: success {best['success_rate']:.0%}, collisions {best['collisions']}, "
                  f"IL share {best['il_share'] or 0:.0%}")
     return sweep, best

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from icoil.evaluation.bench import (DEFAULT_EPISODES, EVAL_SEED0, LEVELS, aggregate, execute,
                                     plan_tasks, plot_sensitivity, table_md)
-from icoil.evaluation.calibrate import VALIDATION_SEED0, calibrate
+from icoil.evaluation.calibrate import PREFERENCES, VALIDATION_SEED0, calibrate
 from icoil.evaluation.runner import METHODS, ChunkResult
 from icoil.icoil_policy import DEFAULT_HSA_CONFIG
 
@@ -110,6 +110,9 @@ def calibrate_main(argv: list[str] | None = None) -> int:
     p.add_argument("--boxes", default="perception", choices=("perception", "ground-truth"))
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--cluster", metavar="ADDRESS")
+    p.add_argument("--prefer", default="il-share", choices=PREFERENCES,
+                   help="after success and collisions, rank the IL share before the parking time (default) "
+                        "or the parking time first")
     p.add_argument("--config", default=str(DEFAULT_HSA_CONFIG), help="where to write the [hsa] values")
     p.add_argument("--out", default="out/calibrate", help="folder for the sweep results")
     add_log_args(p)
@@ -124,7 +127,7 @@ def calibrate_main(argv: list[str] | None = None) -> int:
                unit="episode", file=sys.stderr, mininterval=1.0)
     sweep, best = calibrate(args.lambdas, args.windows, args.levels, args.episodes, args.seed, args.boxes,
                             args.workers, args.cluster, Path(args.config), Path(args.out),
-                            lambda r: bar.update(len(r.task["seeds"])))
+                            lambda r: bar.update(len(r.task["seeds"])), prefer=args.prefer)
     bar.close()
     print(f"{'lambda':>8} {'T':>4} {'success':>8} {'collisions':>10} {'time':>7} {'IL share':>8}")
     for s in sweep:
