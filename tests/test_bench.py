@@ -165,6 +165,9 @@ def test_calibrate_writes_the_best_candidate_to_the_config(tmp_path):
     best = best_candidate(sweep)
     assert hsa.lambda_ == best["lambda_"] and hsa.guard_frames == 20
     assert f"best: lambda {best['lambda_']}" in proc.stdout
+    written = cfg.read_text()  # the command and every candidate's figures stand in the config's comment
+    assert "# Made by: icoil calibrate --lambdas 0.001 1000 --levels easy" in written
+    assert "#   lambda 0.001, T 20: success" in written and "#   lambda 1000, T 20: success" in written
     bad = subprocess.run([*ICOIL, "calibrate", "--seed", "998", "--episodes", "5", "--config", str(cfg)],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "below 1000" in bad.stderr

@@ -48,9 +48,10 @@ def write_config(path: Path, values: dict, comment: str) -> None:
 
 def calibrate(lambdas, windows, levels, episodes: int, seed: int, boxes: str, workers: int,
               cluster: str | None, config: Path, out: Path, progress=lambda result: None,
-              prefer: str = "il-share") -> tuple[list[dict], dict]:
+              prefer: str = "il-share", command: str = "") -> tuple[list[dict], dict]:
     """Run the sweep; write ``out/sweep.json`` and the best candidate's ``[hsa]`` table to
-    ``config``. Returns (the sweep's rows, the best row). ``progress`` gets each chunk result."""
+    ``config`` (its comment: the command, when given, and every candidate's figures). Returns
+    (the sweep's rows, the best row). ``progress`` gets each chunk result."""
     if seed + episodes > 1000:
         raise ValueError("validation seeds must stay below 1000 (evaluation seeds)")
     out.mkdir(parents=True, exist_ok=True)
@@ -83,12 +84,16 @@ def calibrate(lambdas, windows, levels, episodes: int, seed: int, boxes: str, wo
                       "il_share": sum(share) / len(share) if share else None})
     best = best_candidate(sweep, prefer)
     (out / "sweep.json").write_text(json.dumps(sweep, indent=2))
+    rows = "\n".join(f"  lambda {s['lambda_']:g}, T {s['window_frames']}: success {s['success_rate']:.0%} of "
+                     f"{s['episodes']}, collisions {s['collisions']}, parking time "
+                     + (f"{s['parking_time_mean_s']:.1f} s" if s["parking_time_mean_s"] else "-")
+                     + f", IL share {(s['il_share'] or 0):.0%}" for s in sweep)
     write_config(config, {"lambda_": best["lambda_"], "window_frames": best["window_frames"],
                           "guard_frames": 20},
                  f"HSA thresholds for `icoil drive --mode icoil`, written by `icoil calibrate`\n"
                  f"from validation seeds {seed}..{seed + episodes - 1} of {', '.join(levels)} "
                  f"({boxes} boxes, preferring {prefer});\nevaluation seeds (>= 1000) are never used for tuning. "
-                 f"Sweep: {out}/sweep.json\n"
+                 f"Sweep: {out}/sweep.json\n" + (f"Made by: {command}\n" if command else "") + rows + "\n"
                  f"best: success {best['success_rate']:.0%}, collisions {best['collisions']}, "
                  f"IL share {best['il_share'] or 0:.0%}")
     return sweep, best

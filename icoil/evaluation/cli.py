@@ -127,7 +127,8 @@ def calibrate_main(argv: list[str] | None = None) -> int:
                unit="episode", file=sys.stderr, mininterval=1.0)
     sweep, best = calibrate(args.lambdas, args.windows, args.levels, args.episodes, args.seed, args.boxes,
                             args.workers, args.cluster, Path(args.config), Path(args.out),
-                            lambda r: bar.update(len(r.task["seeds"])), prefer=args.prefer)
+                            lambda r: bar.update(len(r.task["seeds"])), prefer=args.prefer,
+                            command=" ".join(["icoil calibrate", *(sys.argv[1:] if argv is None else argv)]))
     bar.close()
     print(f"{'lambda':>8} {'T':>4} {'success':>8} {'collisions':>10} {'time':>7} {'IL share':>8}")
     for s in sweep:
