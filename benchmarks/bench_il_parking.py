@@ -5,6 +5,7 @@ matrix and its batch-1 inference time on one core.
                                           [--round 5] [--model PATH] [--timeout 60] [--heldout DIR]
                                           [--compute-latency measured|zero]
                                           [--skip-parking] [--skip-timing] [--out DIR] [--summary DIR]
+                                          [--pin-controller]
 
 Parking: a router, `icoil perceive` (BEV from the four cameras), `icoil drive --mode il` and
 `icoil twin --lockstep --episodes N` (measured compute latency) as separate processes, per level
@@ -12,7 +13,10 @@ and round; seeds 1000.. (the shipped model was trained on seeds < 1000 only). Th
 rounds of `--round` seeds, each round on every level in turn, so a run stopped early has the
 same seeds on every level after each complete round (the cumulative table is printed after each
 round; `--summary DIR [DIR ...]` rebuilds it from the records of one or more runs). Prints the success rate, collisions,
-timeouts and parking times (mean, max, min over the successes) per level.
+timeouts and parking times (mean, max, min over the successes) per level, and the in-loop IL rate:
+1 / the median of the controller's own IL step times (the status topic's measured `il_solve_time_s`,
+the node's whole step), median over the episodes. `--pin-controller` gives the drive process the
+last core to itself (taskset) and the router, perception and twin the others, as on the car.
 
 Held-out confusion matrix: on a dataset collected at evaluation seeds (`--heldout DIR`, e.g.
 `icoil collect --out out/il_heldout --seeds 1000:1006`), rows the expert's class, columns IL's.
@@ -40,43 +44,67 @@ from pathlib import Path
 import numpy as np
 
 
-def icoil(*args: str, **kw) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "keyspace.cli_main", *args], **kw)
+def core_sets(pin_controller: bool) -> tuple[list[str], list[str]]:
+    """``taskset`` prefixes: (the controller's, everything else's). With ``pin_controller`` the
+    drive process gets the last core to itself and the router, perception and twin the others
+    (the car's set-up: the controller on its own core); otherwise no pinning."""
+    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    if not pin_controller or len(cores) < 2:
+        return [], []
+    rest = ",".join(str(c) for c in cores[:-1])
+    return ["taskset", "-c", str(cores[-1])], ["taskset", "-c", rest]
 
 
 def run_level(level: str, episodes: int, seed: int, model: str | None, timeout_s: float, out: Path,
-              compute_latency: str = "measured") -> list[dict]:
-    """Episodes ``seed .. seed + episodes - 1`` of ``level``; the records go to ``out/<level>_<seed>.json``."""
+              compute_latency: str = "measured", pin_controller: bool = False) -> list[dict]:
+    """Episodes ``seed .. seed + episodes - 1`` of ``level``; the records go to ``out/<level>_<seed>.json``,
+    the controller's per-episode step statistics to ``out/stats-<level>-<seed>.json``."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         ep = f"tcp/127.0.0.1:{s.getsockname()[1]}"
-    procs = [icoil("router", "--listen", ep, stdout=subprocess.DEVNULL)]
+    ctl_cpu, rest_cpu = core_sets(pin_controller)
+
+    def icoil_on(cpu: list[str], *args: str, **kw) -> subprocess.Popen:
+        return subprocess.Popen([*cpu, sys.executable, "-m", "keyspace.cli_main", *args], **kw)
+
+    procs = [icoil_on(rest_cpu, "router", "--listen", ep, stdout=subprocess.DEVNULL)]
+    drive_proc = None
     try:
         time.sleep(1.0)
-        procs.append(icoil("perceive", "--ns", "/twin", "--connect", ep, "-q", stderr=subprocess.DEVNULL))
-        drive = ["drive", "--mode", "il", "--connect", ep, "-q"] + (["--model", model] if model else [])
-        procs.append(icoil(*drive, stderr=subprocess.DEVNULL))
+        procs.append(icoil_on(rest_cpu, "perceive", "--ns", "/twin", "--connect", ep, "-q", stderr=subprocess.DEVNULL))
+        drive = ["drive", "--mode", "il", "--connect", ep, "-q", "--stats-out", str(out / f"stats-{level}-{seed}.json")]
+        drive_proc = icoil_on(ctl_cpu, *drive, *(["--model", model] if model else []), stderr=subprocess.DEVNULL)
+        procs.append(drive_proc)
         time.sleep(2.0)
         rec = out / f"{level}_{seed}.json"
-        twin = icoil("twin", "--level", level, "--seed", str(seed), "--episodes", str(episodes), "--lockstep",
-                     "--command-wait", "5", "--timeout", str(timeout_s), "--compute-latency", compute_latency,
-                     "--connect", ep, "--out", str(rec), "-q",
-                     stderr=subprocess.DEVNULL)
+        twin = icoil_on(rest_cpu, "twin", "--level", level, "--seed", str(seed), "--episodes", str(episodes),
+                        "--lockstep", "--command-wait", "5", "--timeout", str(timeout_s),
+                        "--compute-latency", compute_latency, "--connect", ep, "--out", str(rec), "-q",
+                        stderr=subprocess.DEVNULL)
         twin.wait()
         data = json.loads(rec.read_text())
         return data if isinstance(data, list) else [data]
     finally:
         for p in reversed(procs):
-            p.terminate()
+            p.terminate()  # the drive process writes its --stats-out on SIGTERM
             try:
                 p.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 p.kill()
 
 
-def table(records: dict[str, list[dict]], walls: dict[str, float]) -> None:
+def il_hz(out: Path | None, level: str) -> str:
+    """1 / the median over the level's episodes of the controller's median IL step (p50), from
+    the drive processes' statistics (the status topic's ``il_solve_time_s``)."""
+    p50 = []
+    for f in sorted(out.glob(f"stats-{level}-*.json")) if out else []:
+        p50 += [e["il_p50_s"] for e in json.loads(f.read_text()) if e.get("il_p50_s")]
+    return f"{1.0 / statistics.median(p50):7.0f}" if p50 else f"{'-':>7}"
+
+
+def table(records: dict[str, list[dict]], walls: dict[str, float], out: Path | None = None) -> None:
     print(f"{'level':<8} {'episodes':>8} {'seeds':>11} {'success':>8} {'collisions':>14} {'timeouts':>8} "
-          f"{'time mean':>9} {'max':>6} {'min':>6}  wall")
+          f"{'time mean':>9} {'max':>6} {'min':>6} {'IL Hz':>7}  wall")
     for level, recs in records.items():
         if not recs:
             continue
@@ -88,7 +116,8 @@ def table(records: dict[str, list[dict]], walls: dict[str, float]) -> None:
         seeds = sorted(r["seed"] for r in recs)
         stats = (f"{statistics.mean(ok):9.2f} {max(ok):6.2f} {min(ok):6.2f}" if ok else f"{'-':>9} {'-':>6} {'-':>6}")
         print(f"{level:<8} {len(recs):>8} {f'{seeds[0]}..{seeds[-1]}':>11} {len(ok) / len(recs):>8.0%} "
-              f"{f'{col} ({ped} ped)':>14} {tout:>8} {stats}  {walls.get(level, 0.0):.0f} s", flush=True)
+              f"{f'{col} ({ped} ped)':>14} {tout:>8} {stats} {il_hz(out, level)}  {walls.get(level, 0.0):.0f} s",
+              flush=True)
 
 
 def load_records(out: Path, levels: list[str]) -> dict[str, list[dict]]:
@@ -111,11 +140,12 @@ def parking(args, out: Path) -> None:
         n = min(args.round, stop - first)
         for level in args.levels:
             t0 = time.perf_counter()
-            records[level] += run_level(level, n, first, args.model, args.timeout, out, args.compute_latency)
+            records[level] += run_level(level, n, first, args.model, args.timeout, out, args.compute_latency,
+                                        args.pin_controller)
             walls[level] += time.perf_counter() - t0
         load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
         print(f"after seeds {args.seed}..{first + n - 1} (load {load:.1f}):", flush=True)
-        table(records, walls)
+        table(records, walls, out)
 
 
 def confusion(args) -> None:
@@ -234,13 +264,15 @@ def main() -> int:
     ap.add_argument("--skip-parking", action="store_true", help="only the confusion matrix and the timing")
     ap.add_argument("--skip-timing", action="store_true", help="no inference timing")
     ap.add_argument("--out", help="folder for the episode records (default: a temporary one)")
+    ap.add_argument("--pin-controller", action="store_true",
+                    help="the drive process on the last core alone, the router, perception and twin on the others")
     args = ap.parse_args()
     if args.summary:
         records: dict[str, list[dict]] = {level: [] for level in args.levels}
         for d in args.summary:
             for level, recs in load_records(Path(d), args.levels).items():
                 records[level] += recs
-        table(records, {})
+        table(records, {}, Path(args.summary[0]) if len(args.summary) == 1 else None)
         return 0
     print(f"machine: {platform.platform()} | {platform.processor() or platform.machine()} | "
           f"cpus {os.cpu_count()} | python {platform.python_version()}")
