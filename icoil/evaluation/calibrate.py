@@ -54,6 +54,8 @@ def calibrate(lambdas, windows, levels, episodes: int, seed: int, boxes: str, wo
     (the sweep's rows, the best row). ``progress`` gets each chunk result."""
     if seed + episodes > 1000:
         raise ValueError("validation seeds must stay below 1000 (evaluation seeds)")
+    if prefer not in PREFERENCES:  # before the sweep runs, not after
+        raise ValueError(f"prefer must be one of {PREFERENCES}, got {prefer!r}")
     out.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix="icoil_cal_"))
     tasks, cands = [], []
