@@ -68,13 +68,11 @@ def run_level(level: str, episodes: int, seed: int, model: str | None, timeout_s
         return subprocess.Popen([*cpu, sys.executable, "-m", "keyspace.cli_main", *args], **kw)
 
     procs = [icoil_on(rest_cpu, "router", "--listen", ep, stdout=subprocess.DEVNULL)]
-    drive_proc = None
     try:
         time.sleep(1.0)
         procs.append(icoil_on(rest_cpu, "perceive", "--ns", "/twin", "--connect", ep, "-q", stderr=subprocess.DEVNULL))
         drive = ["drive", "--mode", "il", "--connect", ep, "-q", "--stats-out", str(out / f"stats-{level}-{seed}.json")]
-        drive_proc = icoil_on(ctl_cpu, *drive, *(["--model", model] if model else []), stderr=subprocess.DEVNULL)
-        procs.append(drive_proc)
+        procs.append(icoil_on(ctl_cpu, *drive, *(["--model", model] if model else []), stderr=subprocess.DEVNULL))
         time.sleep(2.0)
         rec = out / f"{level}_{seed}.json"
         twin = icoil_on(rest_cpu, "twin", "--level", level, "--seed", str(seed), "--episodes", str(episodes),

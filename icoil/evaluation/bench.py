@@ -102,9 +102,9 @@ def aggregate(results: list[ChunkResult]) -> dict:
         for level, c in levels.items():
             recs = c["records"]
             ok = [x["parking_time_s"] for x in recs if x["outcome"] == "success"]
-            # the episodes' median step times (older records carry only the mean)
-            il = [s.get("il_p50_s") or s["il_mean_s"] for s in c["stats"] if s.get("il_mean_s")]
-            co = [s.get("co_p50_s") or s["co_mean_s"] for s in c["stats"] if s.get("co_mean_s")]
+            # the episodes' median step times
+            il = [s["il_p50_s"] for s in c["stats"] if s.get("il_p50_s")]
+            co = [s["co_p50_s"] for s in c["stats"] if s.get("co_p50_s")]
             share = [s["mode_share"] for s in c["stats"]]
             lat = [x["command_latency_ms"] for x in recs if x.get("command_latency_ms")]
             n = len(recs)

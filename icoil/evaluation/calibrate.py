@@ -26,11 +26,15 @@ VALIDATION_SEED0 = 500
 PREFERENCES = ("il-share", "time")
 
 
+def _check_prefer(prefer: str) -> None:
+    if prefer not in PREFERENCES:
+        raise ValueError(f"prefer must be one of {PREFERENCES}, got {prefer!r}")
+
+
 def best_candidate(sweep: list[dict], prefer: str = "il-share") -> dict:
     """The sweep's best row: highest success rate, fewest collisions, then the larger IL share and
     the shorter mean parking time (``prefer="il-share"``) or the other way round (``"time"``)."""
-    if prefer not in PREFERENCES:
-        raise ValueError(f"prefer must be one of {PREFERENCES}, got {prefer!r}")
+    _check_prefer(prefer)
 
     def key(s: dict):
         share, time_s = s["il_share"] or 0.0, -(s["parking_time_mean_s"] or 1e9)
@@ -54,8 +58,7 @@ def calibrate(lambdas, windows, levels, episodes: int, seed: int, boxes: str, wo
     (the sweep's rows, the best row). ``progress`` gets each chunk result."""
     if seed + episodes > 1000:
         raise ValueError("validation seeds must stay below 1000 (evaluation seeds)")
-    if prefer not in PREFERENCES:  # before the sweep runs, not after
-        raise ValueError(f"prefer must be one of {PREFERENCES}, got {prefer!r}")
+    _check_prefer(prefer)  # before the sweep runs, not after
     out.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix="icoil_cal_"))
     tasks, cands = [], []

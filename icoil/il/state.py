@@ -26,12 +26,10 @@ from the twin's ego state and the gear of the command driven; the controller (``
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from icoil.il.actions import ActionTable
+from icoil.il.actions import ActionTable
 
 __all__ = ["STATE_FEATURES", "STATE_DIM", "il_state", "GearMemory"]
 
@@ -62,9 +60,7 @@ class GearMemory:
     to (:meth:`~icoil.il.actions.ActionTable.intends_motion`: the rule the expert's labels follow).
     """
 
-    def __init__(self, table: "ActionTable | None" = None) -> None:
-        from icoil.il.actions import ActionTable
-
+    def __init__(self, table: ActionTable | None = None) -> None:
         self.table = table or ActionTable()
         self.gear = 1
 
